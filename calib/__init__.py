@@ -1,0 +1,1 @@
+"""Calibration: camera intrinsics, table calibration, calibration files."""

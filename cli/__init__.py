@@ -1,0 +1,1 @@
+"""The armsm command line (click): thin commands over the library."""

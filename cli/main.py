@@ -1,0 +1,79 @@
+"""The ``armsm`` command: a click group whose subcommands live in sibling modules.
+
+Errors the library raises on purpose (bad input, unreachable target, device not answering, alarm)
+end the command with one line on stderr and a non-zero exit code, never a traceback:
+
+==== =====================================================
+code meaning
+==== =====================================================
+1    other error (bad file, bad value...)
+2    usage error (click)
+3    target unreachable: nothing was sent to the arm
+4    device not answering / link failure
+5    arm alarm active / motion failed
+==== =====================================================
+"""
+
+from __future__ import annotations
+
+import sys
+
+import click
+
+from hal.errors import (
+    AlarmError,
+    HalError,
+    MotionTimeout,
+    NotRespondingError,
+    UnreachableError,
+)
+
+EXIT_ERROR, EXIT_USAGE, EXIT_UNREACHABLE, EXIT_NO_ANSWER, EXIT_ALARM = 1, 2, 3, 4, 5
+
+
+def exit_code_for(exc: BaseException) -> int:
+    """The exit code for an error the library raised on purpose."""
+    if isinstance(exc, UnreachableError):
+        return EXIT_UNREACHABLE
+    if isinstance(exc, NotRespondingError):
+        return EXIT_NO_ANSWER
+    if isinstance(exc, (AlarmError, MotionTimeout)):
+        return EXIT_ALARM
+    return EXIT_ERROR
+
+
+class ArmsmGroup(click.Group):
+    """A click group that turns expected errors into one line on stderr."""
+
+    def invoke(self, ctx: click.Context):
+        try:
+            return super().invoke(ctx)
+        except (HalError, OSError, ValueError) as exc:
+            click.echo(f"armsm: error: {exc}", err=True)
+            ctx.exit(exit_code_for(exc))
+
+
+@click.group(cls=ArmsmGroup, context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(package_name="armsm")
+def cli() -> None:
+    """Vision-guided pick-and-place for low-cost robot arms."""
+
+
+def _register() -> None:
+    from cli.arm import arm
+    from cli.sim import sim
+
+    cli.add_command(arm)
+    cli.add_command(sim)
+
+
+_register()
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Console-script entry point."""
+    cli.main(args=argv, prog_name="armsm")
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main(sys.argv[1:])

@@ -1,0 +1,1 @@
+"""Dobot Magician: protocol codec, links (serial, UDP), driver, kinematics and device simulator."""

@@ -1,0 +1,465 @@
+"""A protocol-level Dobot Magician simulator, so the drivers are tested end to end, not mocked.
+
+``DobotDevice`` answers request frames the way the arm does: a command queue with indices, a
+start/stop-able executor, motion time from distance and speed, poses from the kinematics, alarms
+(planning alarms for unreachable targets, injected alarms mid-motion) and the gripper/suction state.
+It is driven by a ``Clock`` and never sleeps.
+
+``PtyServer`` serves it on a pseudo-terminal (open the path in ``.port`` with pyserial) and
+``UdpServer`` on a loopback UDP port, both with configurable loss of requests and replies,
+garbage before replies and corrupted replies (``LinkFaults``), so the drivers' retry and
+exactly-once logic is exercised for real.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import random
+import select
+import socket
+import threading
+import tty
+from collections import deque
+from dataclasses import dataclass, field
+
+from hal.clock import Clock, SystemClock
+from hal.dobot import protocol as p
+from hal.dobot.kinematics import MagicianKinematics
+from hal.errors import ProtocolError, UnreachableError
+
+ALARM_NO_IK = 0x11
+ALARM_IK_LIMIT = 0x12
+
+
+@dataclass
+class _Running:
+    index: int
+    start: float
+    duration: float
+    path: list[tuple[float, ...]]  # joint-space waypoints (deg), first = start
+
+
+@dataclass
+class DeviceLog:
+    """What the device did, for tests: queued commands by index and executions."""
+
+    queued: list[tuple[int, str, tuple]] = field(default_factory=list)
+    executed: list[tuple[int, str, tuple]] = field(default_factory=list)
+    requests: int = 0
+
+
+class DobotDevice:
+    """The arm, at the protocol level. Thread-safe: servers call ``handle`` from their thread.
+
+    ``time_scale`` > 1 makes motions that much faster than a real arm (tests use it).
+    """
+
+    def __init__(
+        self,
+        clock: Clock | None = None,
+        *,
+        kinematics: MagicianKinematics | None = None,
+        start_index: int = 0,
+        time_scale: float = 1.0,
+        serial: str = "SIM-0001",
+        name: str = "armsm-sim",
+        version: tuple[int, int, int] = (3, 7, 0),
+    ) -> None:
+        self.clock = clock or SystemClock()
+        self.kin = kinematics or MagicianKinematics()
+        self.time_scale = float(time_scale)
+        self.serial, self.name, self.version = serial, name, version
+        self.lock = threading.RLock()
+        self.log = DeviceLog()
+        self.responding = True
+        self.alarms: set[int] = set()
+        self.gripper = (0, 0)  # enableCtrl, grip
+        self.suction = (0, 0)
+        self.home_params = (200.0, 0.0, 50.0, 0.0)
+        self.joint_vel = [200.0] * 4  # deg/s
+        self.coord_vel = 200.0  # mm/s
+        self.jump = (20.0, 100.0)  # jump height, z limit (mm)
+        self.ratio = (50.0, 50.0)  # velocity, acceleration (%)
+        self._index = start_index
+        self.current_index = start_index
+        self.capacity = 32
+        self.exec_enabled = False
+        self.queue: deque[tuple[int, str, tuple]] = deque()
+        self.running: _Running | None = None
+        self.joints = tuple(self.kin.inverse(*self.home_params))
+
+    # -- faults for tests ---------------------------------------------------------------------
+    def raise_alarm(self, code: int) -> None:
+        """Raise an alarm now; a motion in progress stops where it is."""
+        with self.lock:
+            self._advance()
+            self._halt()
+            self.alarms.add(code)
+
+    # -- the executor -------------------------------------------------------------------------
+    def _pose_of(self, joints: tuple[float, ...]) -> tuple[float, ...]:
+        return tuple(self.kin.forward(joints))
+
+    def _joints_now(self, run: _Running, now: float) -> tuple[float, ...]:
+        if run.duration <= 0:
+            return run.path[-1]
+        f = min(1.0, max(0.0, (now - run.start) / run.duration))
+        seg = f * (len(run.path) - 1)
+        i = min(int(seg), len(run.path) - 2)
+        t = seg - i
+        a, b = run.path[i], run.path[i + 1]
+        return tuple(x + (y - x) * t for x, y in zip(a, b))
+
+    def _halt(self) -> None:
+        if self.running is not None:
+            self.joints = self._joints_now(self.running, self.clock.now())
+            # the interrupted command is restarted from here once the alarm is cleared
+            idx = self.running.index
+            cmd = next((c for c in self.log.queued if c[0] == idx), None)
+            if cmd is not None:
+                self.queue.appendleft(cmd)
+            self.running = None
+
+    def _advance(self) -> None:
+        """Run the queue up to the clock's present."""
+        now = self.clock.now()
+        while True:
+            run = self.running
+            if run is not None:
+                end = run.start + run.duration
+                if now < end:
+                    return
+                self.joints = run.path[-1]
+                self.current_index = run.index
+                self.running = None
+                now_start = end
+            else:
+                now_start = now
+            if not self.exec_enabled or not self.queue or self.alarms:
+                return
+            idx, name, params = self.queue.popleft()
+            self._start(idx, name, params, now_start)
+            if self.alarms:  # refused (planning alarm): it waits at the head of the queue
+                return
+            self.log.executed.append((idx, name, params))
+            if self.running is None:  # an instantaneous command
+                self.current_index = idx
+
+    def _start(self, idx: int, name: str, params: tuple, t0: float) -> None:
+        if name == "SetWAITCmd":
+            self.running = _Running(idx, t0, params[0] / 1000.0 / self.time_scale, [self.joints])
+        elif name == "SetPTPCmd":
+            self._start_ptp(idx, p.PtpMode(params[0]), params[1:], t0)
+        elif name == "SetHOMECmd":
+            self._start_ptp(idx, p.PtpMode.MOVJ_XYZ, self.home_params, t0)
+        else:
+            self._apply_setting(name, params)
+
+    def _start_ptp(self, idx: int, mode: p.PtpMode, a: tuple, t0: float) -> None:
+        cur = self.joints
+        pose = self._pose_of(cur)
+        try:
+            if mode in (p.PtpMode.MOVJ_ANGLE, p.PtpMode.MOVL_ANGLE, p.PtpMode.JUMP_ANGLE):
+                target = tuple(a)
+                self.kin.limits.check(target)
+                path = [cur, target]
+            elif mode == p.PtpMode.MOVJ_ANGLE_INC:
+                target = tuple(c + d for c, d in zip(cur, a))
+                self.kin.limits.check(target)
+                path = [cur, target]
+            else:
+                goal = tuple(a)
+                if mode in (p.PtpMode.MOVL_XYZ_INC, p.PtpMode.MOVJ_XYZ_INC):
+                    goal = tuple(c + d for c, d in zip(pose, a))
+                if mode in (p.PtpMode.JUMP_XYZ, p.PtpMode.JUMP_MOVL_XYZ):
+                    top = max(pose[2], goal[2]) + self.jump[0]
+                    top = min(top, self.jump[1]) if self.jump[1] > max(pose[2], goal[2]) else top
+                    pts = [pose, (pose[0], pose[1], top, pose[3]), (*goal[:2], top, goal[3]), goal]
+                    path = [cur] + [tuple(self.kin.inverse(*q)) for q in pts[1:]]
+                elif mode in (p.PtpMode.MOVL_XYZ, p.PtpMode.MOVL_XYZ_INC):
+                    n = max(2, int(math.dist(pose[:3], goal[:3]) / 2.0) + 1)
+                    path = [cur] + [
+                        tuple(self.kin.inverse(*(s + (g - s) * k / n for s, g in zip(pose, goal))))
+                        for k in range(1, n + 1)
+                    ]
+                else:
+                    path = [cur, tuple(self.kin.inverse(*goal))]
+        except UnreachableError as exc:
+            self.alarms.add(ALARM_NO_IK if exc.limit == "reach" else ALARM_IK_LIMIT)
+            self.queue.appendleft((idx, "SetPTPCmd", (int(mode), *a)))
+            return
+        vel = [v * self.ratio[0] / 100.0 for v in self.joint_vel]
+        duration = 0.0
+        for q0, q1 in zip(path, path[1:]):
+            duration += max(abs(b - c) / v for b, c, v in zip(q1, q0, vel))
+        duration = (duration + 0.05) / self.time_scale  # a little settling time
+        self.running = _Running(idx, t0, duration, path)
+
+    def _apply_setting(self, name: str, params: tuple) -> None:
+        if name == "SetEndEffectorSuctionCup":
+            self.suction = params
+        elif name == "SetEndEffectorGripper":
+            self.gripper = params
+        elif name == "SetEndEffectorParams":
+            self.kin = MagicianKinematics(
+                rear_arm_mm=self.kin.rear_arm_mm, forearm_mm=self.kin.forearm_mm,
+                tool_mm=tuple(params), limits=self.kin.limits,
+            )
+        elif name == "SetHOMEParams":
+            self.home_params = params
+        elif name == "SetPTPJointParams":
+            self.joint_vel = [max(1e-3, v) for v in params[:4]]
+        elif name == "SetPTPCoordinateParams":
+            self.coord_vel = max(1e-3, params[0])
+        elif name == "SetPTPJumpParams":
+            self.jump = params
+        elif name == "SetPTPCommonParams":
+            self.ratio = (min(100.0, max(1.0, params[0])), min(100.0, max(1.0, params[1])))
+
+    # -- requests -----------------------------------------------------------------------------
+    def handle(self, frame: p.Frame) -> p.Frame | None:
+        """Answer one request frame (``None``: the device stays silent)."""
+        with self.lock:
+            if not self.responding:
+                return None
+            self.log.requests += 1
+            self._advance()
+            try:
+                spec, params = p.parse_request(frame)
+            except ProtocolError:
+                return None  # the firmware ignores what it does not understand
+            if frame.queued:
+                if len(self.queue) >= self.capacity:
+                    return None  # a full queue: no reply, the client must retry later
+                self._index += 1
+                self.queue.append((self._index, spec.name, params))
+                self.log.queued.append((self._index, spec.name, params))
+                self._advance()
+                return p.reply(spec, True, self._index)
+            return p.reply(spec, False, *self._immediate(spec.name, params))
+
+    def _immediate(self, name: str, params: tuple) -> tuple:
+        if name == "GetDeviceSN":
+            return (self.serial,)
+        if name == "GetDeviceName":
+            return (self.name,)
+        if name == "SetDeviceName":
+            self.name = params[0]
+            return ()
+        if name == "SetDeviceSN":
+            self.serial = params[0]
+            return ()
+        if name == "GetDeviceVersion":
+            return self.version
+        if name == "GetPose":
+            joints = self.joints
+            if self.running is not None:
+                joints = self._joints_now(self.running, self.clock.now())
+            return (*self._pose_of(joints), *joints)
+        if name == "GetAlarmsState":
+            return (p.encode_alarms(self.alarms),)
+        if name == "ClearAllAlarmsState":
+            self.alarms.clear()
+            self._advance()
+            return ()
+        if name == "ResetPose":
+            return ()
+        if name == "SetQueuedCmdStartExec":
+            self.exec_enabled = True
+            self._advance()
+            return ()
+        if name == "SetQueuedCmdStopExec":
+            self.exec_enabled = False  # the running command finishes, nothing new starts
+            return ()
+        if name == "SetQueuedCmdForceStopExec":
+            self.exec_enabled = False
+            if self.running is not None:
+                self.joints = self._joints_now(self.running, self.clock.now())
+                self.running = None
+            return ()
+        if name == "SetQueuedCmdClear":
+            self.queue.clear()
+            return ()
+        if name == "GetQueuedCmdCurrentIndex":
+            return (self.current_index,)
+        if name == "GetQueuedCmdLeftSpace":
+            return (self.capacity - len(self.queue),)
+        self._apply_setting(name, params)  # a non-queued setter
+        return ()
+
+
+# ---------------------------------------------------------------------------------------------
+# Transports
+# ---------------------------------------------------------------------------------------------
+@dataclass
+class LinkFaults:
+    """Probabilities applied per frame by a server: lost requests, lost replies, garbage bytes
+    sent before a reply, and a reply with one bit flipped. ``seed`` makes runs repeatable."""
+
+    request_loss: float = 0.0
+    reply_loss: float = 0.0
+    garbage: float = 0.0
+    corrupt: float = 0.0
+    seed: int = 0
+
+
+class _Server:
+    def __init__(self, device: DobotDevice, faults: LinkFaults | None) -> None:
+        self.device = device
+        self.faults = faults or LinkFaults()
+        self.rng = random.Random(self.faults.seed)
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def _respond(self, frame: p.Frame) -> bytes | None:
+        f, rng = self.faults, self.rng
+        if rng.random() < f.request_loss:
+            return None
+        rep = self.device.handle(frame)
+        if rep is None or rng.random() < f.reply_loss:
+            return None
+        out = rep.encode()
+        if rng.random() < f.corrupt:
+            b = bytearray(out)
+            b[rng.randrange(len(b))] ^= 1 << rng.randrange(8)
+            out = bytes(b)
+        if rng.random() < f.garbage:
+            out = bytes(rng.randrange(256) for _ in range(rng.randrange(1, 12))) + out
+        return out
+
+    def start(self):
+        self._thread = threading.Thread(target=self._run, name=type(self).__name__, daemon=True)
+        self._thread.start()
+        return self
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+        self._close()
+
+    def __enter__(self):
+        return self.start() if self._thread is None else self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _run(self) -> None:  # pragma: no cover - overridden
+        raise NotImplementedError
+
+    def _close(self) -> None:  # pragma: no cover - overridden
+        raise NotImplementedError
+
+
+class PtyServer(_Server):
+    """Serves a device on a pseudo-terminal; ``port`` is the path a serial driver opens."""
+
+    def __init__(self, device: DobotDevice, faults: LinkFaults | None = None) -> None:
+        super().__init__(device, faults)
+        self._master, self._slave = os.openpty()
+        tty.setraw(self._slave)
+        tty.setraw(self._master)
+        self.port = os.ttyname(self._slave)
+
+    def _run(self) -> None:
+        dec = p.StreamDecoder()
+        while not self._stop.is_set():
+            r, _, _ = select.select([self._master], [], [], 0.05)
+            if not r:
+                continue
+            try:
+                data = os.read(self._master, 4096)
+            except OSError:
+                return
+            for frame in dec.feed(data):
+                out = self._respond(frame)
+                if out:
+                    os.write(self._master, out)
+
+    def _close(self) -> None:
+        for fd in (self._master, self._slave):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+
+
+class UdpServer(_Server):
+    """Serves a device on a UDP port (loopback by default); ``address`` is (host, port).
+
+    Like the WiFi module it answers whoever sent the request, at the address it came from.
+    """
+
+    def __init__(
+        self, device: DobotDevice, faults: LinkFaults | None = None,
+        host: str = "127.0.0.1", port: int = 0,
+    ) -> None:
+        super().__init__(device, faults)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind((host, port))
+        self.sock.settimeout(0.05)
+        self.address = self.sock.getsockname()
+
+    def _run(self) -> None:
+        dec = p.StreamDecoder()
+        while not self._stop.is_set():
+            try:
+                data, peer = self.sock.recvfrom(2048)
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+            dec.reset()
+            for frame in dec.feed(data):
+                out = self._respond(frame)
+                if out:
+                    self.sock.sendto(out, peer)
+
+    def _close(self) -> None:
+        self.sock.close()
+
+
+class TcpServer(_Server):
+    """Serves a device on a loopback TCP port, as ser2net would: open it with pyserial's
+    ``socket://`` URL (``dobot+serial://socket://127.0.0.1:PORT``). One client at a time."""
+
+    def __init__(
+        self, device: DobotDevice, faults: LinkFaults | None = None,
+        host: str = "127.0.0.1", port: int = 0,
+    ) -> None:
+        super().__init__(device, faults)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self.sock.bind((host, port))
+        self.sock.listen(1)
+        self.sock.settimeout(0.05)
+        self.address = self.sock.getsockname()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                conn, _ = self.sock.accept()
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+            with conn:
+                conn.settimeout(0.05)
+                dec = p.StreamDecoder()
+                while not self._stop.is_set():
+                    try:
+                        data = conn.recv(4096)
+                    except TimeoutError:
+                        continue
+                    except OSError:
+                        break
+                    if not data:
+                        break
+                    for frame in dec.feed(data):
+                        out = self._respond(frame)
+                        if out:
+                            conn.sendall(out)
+
+    def _close(self) -> None:
+        self.sock.close()
