@@ -7,6 +7,9 @@
     dobot+serial://socket://127.0.0.1:7777      works after ``dobot+serial://``: socket://, spy://)
     dobot+udp://192.168.4.1:8899                Dobot Magician WiFi module (UDP)
     fake://?model=magician                      in-memory arm that records every command
+
+    recorded://DIR?speed=max|recorded           replays a recording (colour, depth, truth)
+    opencv://0?width=640&height=480             a camera through OpenCV's VideoCapture
 """
 
 from __future__ import annotations
@@ -52,6 +55,18 @@ def _builtin_backends() -> None:
 
         return open_fake(uri)
 
+    def recorded(uri: DeviceUri):
+        from hal.camera import open_recorded
+
+        return open_recorded(uri)
+
+    def opencv(uri: DeviceUri):
+        from hal.camera import open_opencv
+
+        return open_opencv(uri)
+
+    register_camera("recorded", recorded)
+    register_camera("opencv", opencv)
     register_arm("dobot+serial", dobot_serial)
     register_arm("dobot+udp", dobot_udp)
     register_arm("fake", fake)

@@ -1,1 +1,4 @@
-"""Vision: AprilTag detection, Kalman tag tracks, depth and bricks. Pure functions over numpy arrays."""
+"""Vision: AprilTag detection, Kalman tag tracks, depth and bricks.
+
+Pure functions and small classes over numpy arrays; no I/O.
+"""
