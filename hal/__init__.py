@@ -10,6 +10,7 @@
 
     recorded://DIR?speed=max|recorded           replays a recording (colour, depth, truth)
     opencv://0?width=640&height=480             a camera through OpenCV's VideoCapture
+    sim://SCENE.yaml?frames=N                   renders a scene (tags, bricks) with ground truth
 """
 
 from __future__ import annotations
@@ -65,7 +66,13 @@ def _builtin_backends() -> None:
 
         return open_opencv(uri)
 
+    def sim(uri: DeviceUri):
+        from hal.simcam import open_sim
+
+        return open_sim(uri)
+
     register_camera("recorded", recorded)
+    register_camera("sim", sim)
     register_camera("opencv", opencv)
     register_arm("dobot+serial", dobot_serial)
     register_arm("dobot+udp", dobot_udp)

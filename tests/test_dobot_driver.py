@@ -5,12 +5,13 @@ from __future__ import annotations
 
 import socket
 import threading
+import time
 
 import pytest
 
 import hal
-from hal.dobot.protocol import COMMANDS, reply
-from hal.dobot.simulator import DobotDevice, LinkFaults, TcpServer, UdpServer
+from hal.dobot.protocol import COMMANDS, StreamDecoder, reply
+from hal.dobot.simulator import DobotDevice, LinkFaults, TcpServer
 from hal.errors import (
     AlarmError,
     ArmError,
@@ -50,6 +51,7 @@ def test_connect_configures_the_arm(sim):
 
 def test_motion_is_not_done_until_the_arm_arrives(sim):
     dev, _, arm = sim
+    dev.time_scale = 1.0  # about 0.5 s, so the first poll surely comes before the arrival
     m = arm.move_to(150, -150, 20)
     assert not arm.is_done(m)
     arm.wait(m, timeout=10)
@@ -135,6 +137,7 @@ def test_alarm_while_waiting_names_the_alarm(sim):
 
 def test_stop_cancels_queued_motions(sim):
     dev, _, arm = sim
+    dev.time_scale = 1.0
     first = arm.move_to(150, -150, 0)
     second = arm.move_to(150, 150, 0)
     arm.stop()
@@ -170,7 +173,44 @@ def test_many_ambiguous_losses_never_duplicate(serve_sim):
     for t in TARGETS[:15]:
         arm.wait(arm.move_to(*t), timeout=20)
     assert executed_moves(dev) == [tuple(round(v, 3) for v in t) for t in TARGETS[:15]]
-    assert arm.stats["resolved_by_pose"] >= 1
+    assert arm.stats["lost_replies"] >= 3
+
+
+@pytest.mark.parametrize(
+    ("lose", "ran_first_time"),
+    [
+        # the move's reply is lost (it was queued), then the first probe's request is lost
+        ({"drop_replies": {0}, "drop_requests": {1}}, True),
+        # the move's request is lost (never queued), then the first probe's reply is lost
+        ({"drop_requests": {0}, "drop_replies": {1}}, False),
+    ],
+)
+def test_ambiguous_loss_is_resolved_from_where_the_arm_ends(link_kind, serve_sim, lose,
+                                                            ran_first_time):
+    """One of two unanswered commands was queued, but which? The driver waits for the queue to
+    run and compares the arm's joints with the target and the start."""
+    dev = DobotDevice(time_scale=25.0)
+    faults = LinkFaults()
+    srv, uri = serve_sim(link_kind, dev, faults)
+    arm = hal.open_arm(uri)
+    n = srv.frames + 1  # move_to sends GetAlarmsState first, then the move
+    faults.drop_requests = frozenset(n + i for i in lose.get("drop_requests", ()))
+    faults.drop_replies = frozenset(n + i for i in lose.get("drop_replies", ()))
+    arm.wait(arm.move_to(210, -30, 40), timeout=10)
+    assert executed_moves(dev) == [(210.0, -30.0, 40.0, 0.0)]
+    assert arm.stats["resolved_by_pose"] == 1
+    assert arm.stats["resent"] == (0 if ran_first_time else 1)
+
+
+def test_clean_loss_of_a_reply_is_resolved_by_one_probe(serve_sim):
+    dev = DobotDevice(time_scale=25.0)
+    faults = LinkFaults()
+    srv, uri = serve_sim("udp", dev, faults)
+    arm = hal.open_arm(uri)
+    faults.drop_replies = frozenset({srv.frames + 1})  # after move_to's alarm check
+    arm.wait(arm.move_to(210, -30, 40), timeout=10)
+    assert executed_moves(dev) == [(210.0, -30.0, 40.0, 0.0)]
+    assert arm.stats == {"lost_replies": 1, "resent": 0, "probes": 2, "resolved_by_pose": 0}
 
 
 def test_device_that_does_not_answer(link_kind, serve_sim):
@@ -191,33 +231,46 @@ def test_device_that_drops_out_mid_session(sim):
 
 
 def test_udp_ignores_replies_from_other_addresses():
+    """A peer that answers every request only after a rogue address has sent a well-formed
+    GetPose reply with a pose the arm is not in: the link must take the real one."""
     dev = DobotDevice(time_scale=25.0)
-    with UdpServer(dev) as srv:
-        arm = hal.open_arm(f"dobot+udp://127.0.0.1:{srv.address[1]}?timeout=0.2&retries=2")
-        rogue = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        rogue.bind(("127.0.0.1", 0))
-        local = arm.link.sock.getsockname()
-        # a well-formed GetPose reply with a pose the arm is not in
-        fake_pose = reply(COMMANDS["GetPose"], False, 999.0, 999.0, 999.0, 0, 0, 0, 0, 0)
-        stop = threading.Event()
+    peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    peer.bind(("127.0.0.1", 0))
+    peer.settimeout(0.05)
+    rogue = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rogue.bind(("127.0.0.1", 0))
+    forged = reply(COMMANDS["GetPose"], False, 999.0, 999.0, 999.0, 0, 0, 0, 0, 0).encode()
+    stop = threading.Event()
 
-        def spam():
-            while not stop.is_set():
-                rogue.sendto(fake_pose.encode(), local)
-                stop.wait(0.001)
+    def serve():
+        dec = StreamDecoder()
+        while not stop.is_set():
+            try:
+                data, addr = peer.recvfrom(2048)
+            except TimeoutError:
+                continue
+            dec.reset()
+            for frame in dec.feed(data):
+                rogue.sendto(forged, addr)  # first the forgery, from another port
+                time.sleep(0.01)
+                answer = dev.handle(frame)
+                if answer is not None:
+                    peer.sendto(answer.encode(), addr)
 
-        t = threading.Thread(target=spam)
-        t.start()
-        try:
-            pose = arm.pose()
-        finally:
-            stop.set()
-            t.join()
-            rogue.close()
+    t = threading.Thread(target=serve, daemon=True)
+    t.start()
+    try:
+        arm = hal.open_arm(f"dobot+udp://127.0.0.1:{peer.getsockname()[1]}?timeout=0.3")
+        pose = arm.pose()
         expected = dev.kin.forward(dev.joints)
         assert (pose.x, pose.y, pose.z) == pytest.approx(expected[:3], abs=1e-3)
         assert arm.link.rejected > 0
         arm.close()
+    finally:
+        stop.set()
+        t.join()
+        peer.close()
+        rogue.close()
 
 
 def test_pyserial_url_passthrough_spy(device, tmp_path, serve_sim):

@@ -295,13 +295,17 @@ class DobotDevice:
 @dataclass
 class LinkFaults:
     """Probabilities applied per frame by a server: lost requests, lost replies, garbage bytes
-    sent before a reply, and a reply with one bit flipped. ``seed`` makes runs repeatable."""
+    sent before a reply, and a reply with one bit flipped. ``seed`` makes runs repeatable.
+    ``drop_requests`` / ``drop_replies`` lose exactly the frames with these numbers (the server
+    counts the request frames it receives from 0 in ``frames``), for scripted tests."""
 
     request_loss: float = 0.0
     reply_loss: float = 0.0
     garbage: float = 0.0
     corrupt: float = 0.0
     seed: int = 0
+    drop_requests: frozenset[int] = frozenset()
+    drop_replies: frozenset[int] = frozenset()
 
 
 class _Server:
@@ -309,15 +313,18 @@ class _Server:
         self.device = device
         self.faults = faults or LinkFaults()
         self.rng = random.Random(self.faults.seed)
+        self.frames = 0  #: request frames received so far
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 
     def _respond(self, frame: p.Frame) -> bytes | None:
         f, rng = self.faults, self.rng
-        if rng.random() < f.request_loss:
+        n = self.frames
+        self.frames += 1
+        if rng.random() < f.request_loss or n in f.drop_requests:
             return None
         rep = self.device.handle(frame)
-        if rep is None or rng.random() < f.reply_loss:
+        if rep is None or rng.random() < f.reply_loss or n in f.drop_replies:
             return None
         out = rep.encode()
         if rng.random() < f.corrupt:

@@ -1,0 +1,396 @@
+"""AprilTag detection: a safe wrapper around ``dt_apriltags.Detector``.
+
+Conventions (shared/reference/frames.md):
+
+* Image coordinates are OpenCV's pixel-centre convention: the centre of the top-left pixel is
+  (0, 0), x (u) to the right, y (v) down, in pixels. The C library reports points 0.5 px further
+  right and down; this module subtracts that, and adds it to the principal point it hands over.
+* ``corners`` are in the AprilTag order: bottom-left, bottom-right, top-right, top-left of the
+  upright printed tag (counter-clockwise as seen on screen).
+* ``angle_deg`` is ``atan2(dy, dx)`` of ``corners[1] - corners[0]`` (the tag's +x axis) in image
+  coordinates, in degrees, (-180, 180]. Since v points down, a *positive* angle means the tag is
+  turned *clockwise* as seen on screen; 0 is an upright tag.
+* Poses are in millimetres, in the OpenCV camera frame (x right, y down, z along the optical
+  axis). The tag frame has its origin at the tag centre, x towards the tag's right edge
+  (bottom-left -> bottom-right), y towards its top edge and z out of the printed face, towards a
+  camera that sees it: a tag lying face up on a table has z up. (This is OpenCV's square-marker /
+  ViSP frame; the C library's own frame, y down and z into the tag, is this one turned 180° about
+  x.) ``tag_size_mm`` is the edge of the black square (8 of the 10 cells of tag36h11).
+
+Binding defects worked around (shared/reference/apriltag.md): ``decode_sharpening`` truncated to
+an int, use-after-free in ``Detector.__del__``, numpy camera params rejected, one family per
+detector, ``tag_family`` returned as bytes, image required 2-D contiguous uint8.
+"""
+
+from __future__ import annotations
+
+import atexit
+import math
+import threading
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import cv2
+import numpy as np
+from dt_apriltags import Detector
+
+#: Tag families the bundled C library knows (one per detector).
+FAMILIES = (
+    "tag16h5",
+    "tag25h9",
+    "tag36h11",
+    "tagCircle21h7",
+    "tagCircle49h12",
+    "tagCustom48h12",
+    "tagStandard41h12",
+    "tagStandard52h13",
+)
+
+#: The C library puts pixel centres at +0.5; OpenCV (and this project) at 0.
+_LIB_OFFSET = 0.5
+#: The library thresholds the (decimated) image in 4 x 4 pixel tiles.
+_TILE = 4
+#: The library segfaults on images whose decimated height is under 3 px (measured); no tag fits
+#: in so few pixels anyway, so smaller images (and crops) give no detections without calling it.
+_MIN_DECIMATED = 4
+
+
+@dataclass(frozen=True)
+class DetectorSettings:
+    """Detector parameters (the C library's, plus a decision-margin filter).
+
+    ``quad_decimate``: quads are found on an image decimated by this factor (1.0 = full
+    resolution: slower, finds smaller tags); ``quad_sigma``: Gaussian blur (px) of that image;
+    ``refine_edges``: snap edges to full-resolution gradients; ``decode_sharpening``: sharpening of
+    the sampled bits (really applied, unlike the binding's int truncation); ``threads``: worker
+    threads; ``min_decision_margin``: detections with a smaller decision margin (a 0..255 grey
+    level difference) are dropped.
+    """
+
+    family: str = "tag36h11"
+    quad_decimate: float = 2.0
+    quad_sigma: float = 0.0
+    refine_edges: bool = True
+    decode_sharpening: float = 0.25
+    threads: int = 1
+    min_decision_margin: float = 10.0
+
+    def __post_init__(self) -> None:
+        if self.family not in FAMILIES:
+            raise ValueError(
+                f"unknown tag family {self.family!r} (one family per detector; "
+                f"known: {', '.join(FAMILIES)})"
+            )
+        checks = (
+            ("quad_decimate", self.quad_decimate >= 1.0),
+            ("quad_sigma", self.quad_sigma >= 0.0),
+            ("decode_sharpening", self.decode_sharpening >= 0.0),
+            ("threads", int(self.threads) == self.threads and self.threads >= 1),
+            ("min_decision_margin", self.min_decision_margin >= 0.0),
+        )
+        for name, ok in checks:
+            value = getattr(self, name)
+            if not ok or not math.isfinite(value):
+                raise ValueError(f"bad detector setting {name}={value!r}")
+
+    def _native_key(self) -> tuple:
+        return (
+            self.family,
+            float(self.quad_decimate),
+            float(self.quad_sigma),
+            bool(self.refine_edges),
+            float(self.decode_sharpening),
+            int(self.threads),
+        )
+
+    def _big_enough(self, height: int, width: int) -> bool:
+        """Whether the library can take this image: it crashes when the decimated one is tiny."""
+        f = self.quad_decimate
+        if f == 1.5:
+            h, w = height // 3 * 2, width // 3 * 2
+        else:
+            step = max(1, int(f))
+            h, w = 1 + (height - 1) // step, 1 + (width - 1) // step
+        return min(h, w) >= _MIN_DECIMATED
+
+    def _roi_alignment(self) -> int:
+        """Pixel grid a crop must start on to see the same decimation and threshold tiles."""
+        if self.quad_decimate == 1.5:
+            return 6  # 3 x 3 blocks -> 2 x 2, then 4 x 4 tiles
+        return _TILE * max(1, int(self.quad_decimate))
+
+
+@dataclass(frozen=True)
+class TagPose:
+    """Tag pose in the camera frame: ``p_cam = R @ p_tag + t_mm`` (mm; frames in module doc)."""
+
+    R: tuple[tuple[float, float, float], ...]
+    t_mm: tuple[float, float, float]
+
+    def matrix(self) -> np.ndarray:
+        """The 4 x 4 homogeneous transform camera <- tag (translation in mm)."""
+        m = np.eye(4)
+        m[:3, :3] = self.R
+        m[:3, 3] = self.t_mm
+        return m
+
+
+@dataclass(frozen=True)
+class TagDetection:
+    """One detected tag. Pixels in OpenCV's pixel-centre convention (see module doc).
+
+    ``corners``: 4 (x, y) points, bottom-left, bottom-right, top-right, top-left of the upright tag;
+    ``center``: the projected tag centre; ``angle_deg``: direction of corners[0] -> corners[1] in
+    image coordinates (positive = clockwise on screen); ``timestamp``: the caller's, in seconds;
+    ``pose``: set only when intrinsics and a tag size were given.
+    """
+
+    id: int
+    family: str
+    center: tuple[float, float]
+    corners: tuple[tuple[float, float], ...]
+    decision_margin: float
+    hamming: int
+    timestamp: float | None
+    angle_deg: float
+    pose: TagPose | None = None
+
+    def corners_array(self) -> np.ndarray:
+        """``corners`` as a 4 x 2 float array."""
+        return np.asarray(self.corners, dtype=float)
+
+
+class _Native:
+    """One C detector, destroyed in the right order (detector first, then its family)."""
+
+    def __init__(self, settings: DetectorSettings) -> None:
+        self.lock = threading.Lock()
+        det = Detector(
+            families=settings.family,
+            nthreads=int(settings.threads),
+            quad_decimate=float(settings.quad_decimate),
+            quad_sigma=float(settings.quad_sigma),
+            refine_edges=int(bool(settings.refine_edges)),
+            decode_sharpening=float(settings.decode_sharpening),
+        )
+        # The binding stores int(decode_sharpening): 0.25 -> 0. Set the real value.
+        det.tag_detector_ptr.contents.decode_sharpening = float(settings.decode_sharpening)
+        self.det = det
+
+    def close(self, timeout: float = -1) -> None:
+        if not self.lock.acquire(timeout=timeout):
+            return  # a detection is still running (daemon thread at exit): leak rather than crash
+        try:
+            det = self.det
+            if det.tag_detector_ptr is None:
+                return
+            libc = det.libc
+            # The binding's __del__ frees the families first, then the detector reads them.
+            libc.apriltag_detector_destroy.restype = None
+            libc.apriltag_detector_destroy(det.tag_detector_ptr)
+            det.tag_detector_ptr = None  # makes the binding's __del__ a no-op
+            for name, family in det.tag_families.items():
+                destroy = getattr(libc, f"{name}_destroy")
+                destroy.restype = None
+                destroy(family)
+            det.tag_families = {}
+        finally:
+            self.lock.release()
+
+    def __del__(self) -> None:
+        try:
+            self.close(timeout=1.0)
+        except Exception:  # interpreter shutdown: modules may be half torn down
+            pass
+
+
+_NATIVE: dict[tuple, _Native] = {}
+_NATIVE_LOCK = threading.Lock()
+
+
+def _native_for(settings: DetectorSettings) -> _Native:
+    key = settings._native_key()
+    with _NATIVE_LOCK:
+        native = _NATIVE.get(key)
+        if native is None:
+            native = _NATIVE[key] = _Native(settings)
+        return native
+
+
+@atexit.register
+def release_detectors() -> None:
+    """Destroy every cached C detector (safe order). Runs at exit; later detects recreate them."""
+    with _NATIVE_LOCK:
+        natives = list(_NATIVE.values())
+        _NATIVE.clear()
+    for native in natives:
+        native.close(timeout=1.0)
+
+
+def as_gray(image: Any) -> np.ndarray:
+    """A 2-D contiguous uint8 grey image from a 2-D uint8 grey or H x W x 3 uint8 BGR array.
+
+    Raises ValueError naming the problem for anything else (None, wrong dtype, shape, empty).
+    """
+    if image is None:
+        raise ValueError("image is None (was the file read?)")
+    if not isinstance(image, np.ndarray):
+        raise ValueError(f"image must be a numpy array, got {type(image).__name__}")
+    if image.dtype != np.uint8:
+        raise ValueError(f"image must be uint8, got dtype {image.dtype}")
+    if image.size == 0:
+        raise ValueError(f"image is empty (shape {image.shape})")
+    if image.ndim == 2:
+        return np.ascontiguousarray(image)
+    if image.ndim == 3 and image.shape[2] == 3:
+        return cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_BGR2GRAY)
+    raise ValueError(
+        f"image must be 2-D grey (H, W) or 3-channel BGR (H, W, 3), got shape {image.shape}"
+    )
+
+
+def _camera_tuple(camera: Any) -> tuple[float, float, float, float]:
+    if all(hasattr(camera, name) for name in ("fx", "fy", "cx", "cy")):
+        values = (camera.fx, camera.fy, camera.cx, camera.cy)
+    else:
+        values = tuple(np.asarray(camera, dtype=float).ravel())
+    if len(values) != 4:
+        raise ValueError(f"camera must be (fx, fy, cx, cy) in pixels, got {len(values)} values")
+    fx, fy, cx, cy = (float(v) for v in values)
+    if not all(math.isfinite(v) for v in (fx, fy, cx, cy)) or fx <= 0 or fy <= 0:
+        raise ValueError(f"bad camera intrinsics fx={fx} fy={fy} cx={cx} cy={cy}")
+    return fx, fy, cx, cy
+
+
+def _window(roi: Sequence[float], shape: tuple[int, int], align: int) -> tuple[int, ...] | None:
+    """(x0, y0, x1, y1) requested (clipped) and the crop start snapped to the library's grid."""
+    if len(roi) != 4 or not all(math.isfinite(float(v)) for v in roi):
+        raise ValueError(f"roi must be (x0, y0, x1, y1) in pixels, got {roi!r}")
+    x0, y0 = math.floor(float(roi[0])), math.floor(float(roi[1]))
+    x1, y1 = math.ceil(float(roi[2])), math.ceil(float(roi[3]))
+    if x1 <= x0 or y1 <= y0:
+        raise ValueError(f"roi needs x1 > x0 and y1 > y0, got {roi!r}")
+    h, w = shape
+    x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, w), min(y1, h)
+    if x1 <= x0 or y1 <= y0:
+        return None
+    return x0, y0, x1, y1, x0 - x0 % align, y0 - y0 % align
+
+
+class TagDetector:
+    """AprilTag detector for one family. Cheap to create: C detectors are cached per setting.
+
+    Thread-safe (calls on the same settings are serialised). ``detect`` is pure: no file I/O.
+    """
+
+    def __init__(self, settings: DetectorSettings | None = None, **overrides: Any) -> None:
+        """``TagDetector(DetectorSettings(...))`` or ``TagDetector(quad_decimate=1.0, ...)``."""
+        if settings is None:
+            settings = DetectorSettings(**overrides)
+        elif overrides:
+            raise ValueError("give either a DetectorSettings or keyword settings, not both")
+        self._settings = settings
+        self._native = _native_for(settings)
+
+    @property
+    def settings(self) -> DetectorSettings:
+        return self._settings
+
+    def __repr__(self) -> str:
+        return f"TagDetector({self._settings!r})"
+
+    def detect(
+        self,
+        image: np.ndarray,
+        timestamp: float | None = None,
+        camera: Any = None,
+        tag_size_mm: float | None = None,
+        roi: Sequence[float] | None = None,
+    ) -> list[TagDetection]:
+        """Detect tags in ``image`` (2-D uint8 grey or H x W x 3 uint8 BGR).
+
+        ``camera``: pinhole intrinsics (fx, fy, cx, cy) in pixels, cx, cy in OpenCV's pixel-centre
+        convention (a 4-sequence, or an object with those attributes); lens distortion is not
+        modelled (detect on a rectified image, or undistort the corners yourself). With
+        ``tag_size_mm`` (black-square edge, mm) each detection gets a ``pose``; give both or
+        neither. ``roi`` = (x0, y0, x1, y1): integer pixel bounds, half-open like
+        ``image[y0:y1, x0:x1]`` (clipped to the image; fractions rounded outwards); only tags
+        whose centre lies in that window are returned, in full-image coordinates. The crop starts
+        on the library's decimation/threshold grid (up to 8 * decimate - 1 px before x0, y0), so a
+        tag at least 8 * decimate px inside the window normally gets its full-frame result to
+        float precision; the C library's output also depends on the image size (through the order
+        of cluster points), which can occasionally move a small tag's corners by ~0.1 px.
+        Results are sorted by id, then centre (y, x).
+        """
+        gray = as_gray(image)
+        if (camera is None) != (tag_size_mm is None):
+            raise ValueError("give both camera and tag_size_mm for a pose, or neither")
+        cam = None
+        if camera is not None:
+            cam = _camera_tuple(camera)
+            size = float(tag_size_mm)
+            if not math.isfinite(size) or size <= 0:
+                raise ValueError(f"tag_size_mm must be > 0, got {tag_size_mm!r}")
+        ox = oy = 0
+        keep = None
+        if roi is not None:
+            window = _window(roi, gray.shape, self._settings._roi_alignment())
+            if window is None:
+                return []
+            x0, y0, x1, y1, ox, oy = window
+            gray = np.ascontiguousarray(gray[oy:y1, ox:x1])
+            keep = (x0 - 0.5, y0 - 0.5, x1 - 0.5, y1 - 0.5)
+
+        if not self._settings._big_enough(*gray.shape):
+            return []
+        kwargs: dict[str, Any] = {}
+        if cam is not None:
+            fx, fy, cx, cy = cam
+            lib_cam = (fx, fy, cx + _LIB_OFFSET - ox, cy + _LIB_OFFSET - oy)
+            kwargs = {"estimate_tag_pose": True, "camera_params": lib_cam, "tag_size": size}
+        while True:
+            native = self._native
+            with native.lock:
+                if native.det.tag_detector_ptr is not None:
+                    raw = native.det.detect(gray, **kwargs)
+                    break
+            self._native = _native_for(self._settings)  # released (atexit): build a fresh one
+
+        out = []
+        for r in raw:
+            if r.decision_margin < self._settings.min_decision_margin:
+                continue
+            shift = np.array([ox - _LIB_OFFSET, oy - _LIB_OFFSET])
+            corners = np.asarray(r.corners, dtype=float) + shift
+            center = np.asarray(r.center, dtype=float) + shift
+            if keep is not None and not (
+                keep[0] <= center[0] < keep[2] and keep[1] <= center[1] < keep[3]
+            ):
+                continue
+            dx, dy = corners[1] - corners[0]
+            angle = math.degrees(math.atan2(dy, dx))
+            pose = None
+            if cam is not None:
+                # library frame (y down, z into the tag) -> ours (y up, z out of the face)
+                rot = np.asarray(r.pose_R, dtype=float) * np.array([1.0, -1.0, -1.0])
+                pose = TagPose(
+                    R=tuple(tuple(float(v) for v in row) for row in rot),
+                    t_mm=tuple(float(v) for v in np.asarray(r.pose_t, dtype=float).ravel()),
+                )
+            family = r.tag_family
+            out.append(
+                TagDetection(
+                    id=int(r.tag_id),
+                    family=family.decode() if isinstance(family, bytes) else str(family),
+                    center=(float(center[0]), float(center[1])),
+                    corners=tuple((float(x), float(y)) for x, y in corners),
+                    decision_margin=float(r.decision_margin),
+                    hamming=int(r.hamming),
+                    timestamp=None if timestamp is None else float(timestamp),
+                    angle_deg=angle + 360.0 if angle <= -180.0 else angle,
+                    pose=pose,
+                )
+            )
+        out.sort(key=lambda d: (d.id, d.center[1], d.center[0]))
+        return out
