@@ -92,6 +92,11 @@ def load_camera(path: str | os.PathLike) -> CameraModel:
         raise CalibrationFileError(f"{p}: cannot read ({exc.strerror or exc})") from None
     except yaml.YAMLError as exc:
         raise CalibrationFileError(f"{p}: not valid YAML ({exc})") from None
+    return camera_from_dict(doc, p)
+
+
+def camera_from_dict(doc: object, p: str = "camera") -> CameraModel:
+    """Validate a camera document (ROS layout); ``p`` names its source in errors."""
     if not isinstance(doc, dict):
         raise CalibrationFileError(f"{p}: not a camera calibration file")
     version = doc.get("armsm_version", CAMERA_FILE_VERSION)

@@ -61,11 +61,13 @@ def cli() -> None:
 
 def _register() -> None:
     from cli.arm import arm
+    from cli.calibrate import calibrate
     from cli.detect import detect
     from cli.record import record
     from cli.sim import sim
 
     cli.add_command(arm)
+    cli.add_command(calibrate)
     cli.add_command(detect)
     cli.add_command(record)
     cli.add_command(sim)

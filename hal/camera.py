@@ -83,7 +83,8 @@ class Camera(ABC):
 # ---------------------------------------------------------------------------------------------
 class RecordedCamera(Camera):
     """Replays a recording in order, as fast as it is read (``speed=max``, the default) or at the
-    recorded pace on ``clock`` (``speed=recorded``). ``loop=1`` starts again at the end."""
+    recorded pace on ``clock`` (``speed=recorded``). ``loop=1`` starts again at the end, with
+    timestamps and indices continuing to increase."""
 
     def __init__(self, directory: str | os.PathLike, *, realtime: bool = False,
                  loop: bool = False, clock: Clock | None = None) -> None:
@@ -116,6 +117,7 @@ class RecordedCamera(Camera):
         self.realtime, self.loop = realtime, loop
         self.clock = clock or SystemClock()
         self._pos = 0
+        self._loops = 0
         self._t0: float | None = None
 
     def __len__(self) -> int:
@@ -136,11 +138,13 @@ class RecordedCamera(Camera):
         if self._pos >= len(self.entries):
             if not self.loop or not self.entries:
                 return None
-            self._pos, self._t0 = 0, None
+            self._pos = 0
+            self._loops += 1
         e = self.entries[self._pos]
         self._pos += 1
+        t = float(e["t"]) + self._loops * self._period()
         if self.realtime:
-            t_rec = float(e["t"]) - float(self.entries[0]["t"])
+            t_rec = t - float(self.entries[0]["t"])
             if self._t0 is None:
                 self._t0 = self.clock.now() - t_rec
             self.clock.sleep(self._t0 + t_rec - self.clock.now())
@@ -149,8 +153,17 @@ class RecordedCamera(Camera):
             depth = self._load(e["depth"], cv2.IMREAD_UNCHANGED)
             if depth.dtype != np.uint16 or depth.ndim != 2:
                 raise CameraError(f"{e['depth']}: depth must be 16-bit single channel")
-        return CameraFrame(self._load(e["color"], cv2.IMREAD_UNCHANGED), float(e["t"]),
-                           int(e.get("index", self._pos - 1)), depth, e.get("truth"))
+        index = int(e.get("index", self._pos - 1)) + self._loops * len(self.entries)
+        return CameraFrame(self._load(e["color"], cv2.IMREAD_UNCHANGED), t, index, depth,
+                           e.get("truth"))
+
+    def _period(self) -> float:
+        """Duration of one pass, so looped timestamps keep increasing: last - first frame time
+        plus one median frame interval."""
+        ts = [float(e["t"]) for e in self.entries]
+        gaps = sorted(b - a for a, b in zip(ts, ts[1:]))
+        step = gaps[len(gaps) // 2] if gaps else 1.0 / 30.0
+        return ts[-1] - ts[0] + (step if step > 0 else 1.0 / 30.0)
 
 
 def open_recorded(uri: DeviceUri, clock: Clock | None = None) -> RecordedCamera:

@@ -10,7 +10,8 @@ Time comes from ``self.clock``: by default a ``ManualClock`` (``wait`` then retu
 advancing virtual time); ``fake://?realtime=1`` uses the system clock.
 
 URI options: ``speed`` (joint speed, deg/s, default 100), ``linear`` (mm/s, default 100),
-``tool`` (mm, default 59.7), ``dwell`` (gripper/suction time, s, default 0.5), ``realtime``.
+``tool`` (mm, default 59.7), ``dwell`` (gripper/suction time, s, default 0.5), ``realtime``,
+``limits`` (``spec``: the spec sheet's joint ranges, default; ``ros2``: magician_ros2's).
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from dataclasses import dataclass, field
 
 from hal.arm import GRIP_ACTIONS, MOVE_MODES, Alarm, Arm, ArmInfo, Motion, Pose, check_finite
 from hal.clock import Clock, ManualClock, SystemClock
-from hal.dobot.kinematics import MagicianKinematics
+from hal.dobot.kinematics import LIMIT_PRESETS, SPEC_SHEET_LIMITS, MagicianKinematics
 from hal.dobot.protocol import alarm
 from hal.errors import AlarmError, ArmError, NotRespondingError, UnreachableError
 from hal.uri import DeviceUri, parse_bool
@@ -51,7 +52,8 @@ class FakeArm(Arm):
 
     clock: Clock = field(default_factory=ManualClock)
     kin: MagicianKinematics = field(
-        default_factory=lambda: MagicianKinematics(tool_mm=(59.7, 0.0, 0.0)))
+        default_factory=lambda: MagicianKinematics(tool_mm=(59.7, 0.0, 0.0),
+                                                   limits=SPEC_SHEET_LIMITS))
     joint_speed_dps: float = 100.0
     linear_speed_mm_s: float = 100.0
     jump_height_mm: float = 20.0
@@ -262,7 +264,9 @@ class FakeArm(Arm):
 def open_fake(uri: DeviceUri) -> FakeArm:
     """``fake://`` (see the module docstring for the options)."""
     opts = uri.options_as({"speed": float, "linear": float, "tool": float, "dwell": float,
-                           "realtime": parse_bool, "model": str})
+                           "realtime": parse_bool, "model": str, "limits": str})
+    if opts.get("limits", "spec") not in LIMIT_PRESETS:
+        raise ArmError(f"{uri.raw}: limits must be one of {', '.join(LIMIT_PRESETS)}")
     if opts.get("model", "magician") != "magician" or uri.target not in ("", "magician"):
         raise ArmError(f"{uri.raw}: the fake arm models only the Dobot Magician (model=magician)")
     kw = {}
@@ -277,7 +281,8 @@ def open_fake(uri: DeviceUri) -> FakeArm:
             raise ArmError(f"{uri.raw}: speeds must be > 0")
     arm = FakeArm(
         clock=SystemClock() if opts.get("realtime") else ManualClock(),
-        kin=MagicianKinematics(tool_mm=(opts.get("tool", 59.7), 0.0, 0.0)),
+        kin=MagicianKinematics(tool_mm=(opts.get("tool", 59.7), 0.0, 0.0),
+                               limits=LIMIT_PRESETS[opts.get("limits", "spec")]),
         **kw,
     )
     return arm

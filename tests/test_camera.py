@@ -48,8 +48,12 @@ def test_frames_limit_jpeg_and_loop(tmp_path):
     assert record(ListCamera(synthetic(depth=False)), tmp_path / "r", frames=3,
                   image_format="jpg") == 3
     cam = hal.open_camera(f"recorded://{tmp_path / 'r'}?loop=1")
-    idx = [cam.read().index for _ in range(7)]
-    assert idx == [0, 1, 2, 0, 1, 2, 0]
+    frames = [cam.read() for _ in range(7)]
+    assert [f.index for f in frames] == [0, 1, 2, 3, 4, 5, 6]
+    assert np.array_equal(frames[3].image, frames[0].image)  # the same frames again
+    ts = [f.timestamp for f in frames]
+    assert all(b > a for a, b in zip(ts, ts[1:]))  # time keeps increasing across the loop
+    assert ts[3] - ts[2] == pytest.approx(1 / 30)
 
 
 def test_recorded_speed_uses_the_clock(tmp_path):

@@ -111,10 +111,11 @@ def test_joint_limit_refused_before_sending(sim):
 
 def test_straight_line_through_unreachable_region_refused(sim):
     dev, _, arm = sim
-    arm.wait(arm.move_to(230, -120, -100), timeout=10)
+    # at z = -100 the tool reaches radii ~174..289 mm: the straight line dips inside
+    arm.wait(arm.move_to(160, -120, -100), timeout=10)
     before = dev.log.requests
     with pytest.raises(UnreachableError, match="along"):
-        arm.move_to(230, 120, -100, mode="movl")
+        arm.move_to(160, 120, -100, mode="movl")
     assert dev.log.requests == before
 
 

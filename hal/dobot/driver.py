@@ -25,12 +25,17 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 from hal.arm import GRIP_ACTIONS, MOVE_MODES, Alarm, Arm, ArmInfo, Motion, Pose, check_finite
 from hal.clock import Clock
 from hal.dobot import protocol as p
-from hal.dobot.kinematics import JointLimits, MagicianKinematics
+from hal.dobot.kinematics import (
+    LIMIT_PRESETS,
+    SPEC_SHEET_LIMITS,
+    JointLimits,
+    MagicianKinematics,
+)
 from hal.dobot.link import Link, SerialLink, UdpLink
 from hal.errors import (
     AlarmError,
@@ -69,7 +74,7 @@ class DobotConfig:
     grip_dwell_s: float = 0.5
     clear_on_connect: bool = True
     arrival_tol_deg: float = 1.0
-    limits: JointLimits = field(default_factory=JointLimits)
+    limits: JointLimits = SPEC_SHEET_LIMITS
 
 
 class DobotArm(Arm):
@@ -383,6 +388,7 @@ def _config_options(uri: DeviceUri, extra: dict) -> tuple[DobotConfig, dict, dic
         "speed": float,
         "clear": parse_bool,
         "dwell": float,
+        "limits": str,
         **extra,
     }
     known, rest = uri.pop_options(spec)
@@ -405,6 +411,11 @@ def _config_options(uri: DeviceUri, extra: dict) -> tuple[DobotConfig, dict, dic
         cfg.clear_on_connect = known.pop("clear")
     if "dwell" in known:
         cfg.grip_dwell_s = known.pop("dwell")
+    if "limits" in known:
+        name = known.pop("limits")
+        if name not in LIMIT_PRESETS:
+            raise UriError(f"{uri.raw}: limits must be one of {', '.join(LIMIT_PRESETS)}")
+        cfg.limits = LIMIT_PRESETS[name]
     return cfg, known, rest
 
 

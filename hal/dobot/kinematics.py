@@ -105,6 +105,19 @@ def _refuse(i: int, v: float, bound: float, word: str, side: str, note: str) -> 
     )
 
 
+#: magician_ros2's ranges (the class defaults): J3 stops at 70 deg, so the arm cannot reach the
+#: table it stands on near its base.
+ROS2_LIMITS = JointLimits()
+
+#: The Dobot Magician spec sheet's ranges (J1 +-90, J2 0..85, J3 -10..95, J4 +-90) with
+#: magician_ros2's J3/J2 coupling: what the drivers use by default, since picking from the
+#: table at z ~ -50 mm needs the forearm pointing down past 70 deg.
+SPEC_SHEET_LIMITS = JointLimits(j1=(-90.0, 90.0), j2=(0.0, 85.0), j3=(-10.0, 95.0),
+                                j4=(-90.0, 90.0), j3_coupling_start=40.0)
+
+LIMIT_PRESETS = {"spec": SPEC_SHEET_LIMITS, "ros2": ROS2_LIMITS}
+
+
 @dataclass(frozen=True)
 class MagicianKinematics:
     """Kinematic model of a Dobot Magician; lengths in mm, angles in degrees, firmware frame.

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 
 from hal.clock import Clock, SystemClock
 from hal.dobot import protocol as p
-from hal.dobot.kinematics import MagicianKinematics
+from hal.dobot.kinematics import SPEC_SHEET_LIMITS, MagicianKinematics
 from hal.errors import ProtocolError, UnreachableError
 
 ALARM_NO_IK = 0x11
@@ -67,7 +67,7 @@ class DobotDevice:
         version: tuple[int, int, int] = (3, 7, 0),
     ) -> None:
         self.clock = clock or SystemClock()
-        self.kin = kinematics or MagicianKinematics()
+        self.kin = kinematics or MagicianKinematics(limits=SPEC_SHEET_LIMITS)
         self.time_scale = float(time_scale)
         self.serial, self.name, self.version = serial, name, version
         self.lock = threading.RLock()

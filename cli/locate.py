@@ -1,0 +1,86 @@
+"""``armsm locate``: arm-frame positions and yaws of the tags and bricks in an image, or in a
+camera/recorded sequence (then tag centres are smoothed by the Kalman tracks)."""
+
+from __future__ import annotations
+
+import json
+
+import click
+
+
+@click.command()
+@click.argument("source", type=str)
+@click.option("--table", "table_path", required=True, metavar="FILE",
+              help="Table calibration file (armsm calibrate table).")
+@click.option("--height", "height_mm", type=float, default=None, metavar="MM",
+              help="Height of the bricks' tops above the table (default: the brick config's).")
+@click.option("--tag-height", "tag_height_mm", type=float, default=0.0, show_default=True,
+              metavar="MM", help="Height of the tags above the table.")
+@click.option("--bricks/--no-bricks", default=True, show_default=True,
+              help="Also find coloured bricks.")
+@click.option("--decimate", type=click.FloatRange(min=1.0), default=1.0, show_default=True,
+              help="Detector quad_decimate.")
+@click.option("--frames", type=click.IntRange(min=1), default=None,
+              help="For a camera URI: frames to use (default: all).")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON list of objects.")
+def locate(source: str, table_path: str, height_mm: float | None, tag_height_mm: float,
+           bricks: bool, decimate: float, frames: int | None, as_json: bool) -> None:
+    """Locate tags and bricks in SOURCE: an image file, or a camera URI (recorded://DIR,
+    sim://scene.yaml, opencv://0) whose frames are tracked and smoothed."""
+    from calib.locate import locate_bricks, locate_tags, locate_tracks
+    from calib.table import load_table
+    from cli.detect import read_gray
+    from vision.bricks import default_config, detect_bricks, tag_exclusions
+    from vision.detect import DetectorSettings, TagDetector
+
+    cal = load_table(table_path)
+    settings = DetectorSettings(family=cal.layout.family, quad_decimate=decimate)
+    brick_height = 15.0 if height_mm is None else height_mm
+    if "://" not in source:
+        import cv2
+
+        gray = read_gray(source)
+        cal.check_image_size((gray.shape[1], gray.shape[0]))
+        dets = TagDetector(settings).detect(gray)
+        found = locate_tags(cal, dets, tag_height_mm)
+        if bricks:
+            color = cv2.imread(source, cv2.IMREAD_COLOR)
+            found += locate_bricks(cal, detect_bricks(color, default_config(),
+                                                      tag_exclusions(dets)), brick_height)
+    else:
+        import hal
+        from vision.pipeline import VisionConfig, VisionStep
+
+        step = VisionStep(VisionConfig(detector=settings))
+        corners: dict = {}
+        last = None
+        n = 0
+        with hal.open_camera(source) as cam:
+            while frames is None or n < frames:
+                f = cam.read()
+                if f is None:
+                    break
+                cal.check_image_size(f.size)
+                res = step.step(f.image, f.timestamp)
+                corners.update({d.id: d.corners for d in res.detections})
+                last, n = (f, res), n + 1
+        if last is None:
+            raise ValueError(f"{source}: no frames")
+        f, res = last
+        tracks = [_TrackView(t.tag_id, t.center) for t in res.tracks]
+        found = locate_tracks(cal, tracks, corners, tag_height_mm)
+        if bricks:
+            found += locate_bricks(cal, detect_bricks(f.image, default_config(),
+                                                      tag_exclusions(res.detections)),
+                                   brick_height)
+    if as_json:
+        click.echo(json.dumps([o.as_dict() for o in found]))
+        return
+    for o in found:
+        name = f"tag {o.id}" if o.kind == "tag" else f"{o.color} brick"
+        click.echo(f"{name:>12}: x={o.x_mm:8.2f} y={o.y_mm:8.2f} mm  yaw={o.yaw_deg:7.2f} deg")
+
+
+class _TrackView:
+    def __init__(self, tag_id, center) -> None:
+        self.id, self.center = tag_id, center

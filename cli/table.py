@@ -1,0 +1,41 @@
+"""``armsm calibrate table``: the tag-based table calibration from one image."""
+
+from __future__ import annotations
+
+import click
+
+
+@click.command("table")
+@click.argument("image", type=str)
+@click.option("--layout", "layout_path", required=True, metavar="FILE",
+              help="Layout YAML of the known tags (or 'seed' for the shipped seed layout).")
+@click.option("--camera", "camera_path", default=None, metavar="FILE",
+              help="Camera intrinsics (ROS YAML): undistortion and camera pose.")
+@click.option("--method", type=click.Choice(["projective", "seed"]), default="projective",
+              show_default=True)
+@click.option("--max-residual", type=click.FloatRange(min=0), default=2.0, show_default=True,
+              metavar="MM", help="Refuse the calibration if a known tag is off by more.")
+@click.option("--decimate", type=click.FloatRange(min=1.0), default=1.0, show_default=True,
+              help="Detector quad_decimate (1 = full resolution, most accurate).")
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False),
+              help="Table calibration file to write (atomically, only on success).")
+def table(image: str, layout_path: str, camera_path: str | None, method: str,
+          max_residual: float, decimate: float, output: str) -> None:
+    """Calibrate pixel -> arm-frame mm from one IMAGE of the tags listed in the layout."""
+    from calib.files import load_camera
+    from calib.table import calibrate_table, load_layout, save_table
+    from cli.detect import read_gray
+    from vision.detect import DetectorSettings, TagDetector
+
+    layout = load_layout(layout_path)
+    camera = load_camera(camera_path) if camera_path else None
+    gray = read_gray(image)
+    settings = DetectorSettings(family=layout.family, quad_decimate=decimate)
+    dets = TagDetector(settings).detect(gray)
+    cal = calibrate_table(dets, layout, (gray.shape[1], gray.shape[0]), method=method,
+                          camera=camera, max_residual_mm=max_residual)
+    save_table(output, cal)
+    click.echo(f"{method} table calibration from {len(cal.residuals)} tags: residual rms "
+               f"{cal.rms_residual_mm:.2f} mm, max {cal.max_residual_mm:.2f} mm -> {output}")
+    for r in cal.residuals:
+        click.echo(f"  tag {r.id}: dx {r.dx_mm:+.2f} mm, dy {r.dy_mm:+.2f} mm")

@@ -1,0 +1,397 @@
+"""The per-frame vision step: detect AprilTags, track them, read depth under each track.
+
+``VisionStep(config).step(image, timestamp, depth=None) -> VisionResult``. Pure: images and
+timestamps (seconds, from the caller's monotonic clock) come in, frozen results come out; nothing
+here reads a clock (pass ``timer`` to get detection times), sleeps or does I/O.
+
+Frames and units (``shared/reference/frames.md``): image points are pixels in OpenCV's
+pixel-centre convention (centre of the top-left pixel at (0, 0), u right, v down); windows are
+integer pixel bounds ``(x0, y0, x1, y1)``, half-open like ``image[y0:y1, x0:x1]``; velocities are
+px/s; depth is in mm along the optical axis; poses (when ``camera`` and ``tag_size_mm`` are set)
+are as in :mod:`vision.detect`.
+
+ROI tracking. While tracks are held, tags are searched only in a window around each live track
+(tentative ones included) at its position predicted to this frame's timestamp. The window is a
+square of half-width::
+
+    r + roi_margin_px + roi_margin_sigma * sigma_pos + |v| * dt
+
+``r``: circumradius of the tag's last detected corners about its centre (px; holds any rotation);
+``sigma_pos``: sqrt of the largest eigenvalue of the predicted 2x2 position covariance (px);
+``|v| * dt``: the distance the track moves this frame (px), so a tag that stops or turns is still
+covered. Overlapping windows are merged, all are clipped to the image. ``roi_margin_px`` must be at
+least 8 * quad_decimate: the detector's decimation and threshold tiles then see the same pixels
+around the tag as in the full frame. Two ways to search the windows (``roi_method``):
+
+* ``"crop"`` (default): one detector call per window on a crop that starts on the detector's grid
+  (``TagDetector.detect(roi=...)``). Cheapest. The same tags are found as in the full frame, but
+  the C library's float32 quad fitting on crop-relative coordinates rounds differently, which now
+  and then picks other edge points: corners then move by up to ~0.15 px, centres by ~0.05 px
+  (measured on rendered tags; most agree to 1e-4 px).
+* ``"mask"``: one call on a full-size image that is black outside the windows. Same pixel
+  coordinates and image size as the full frame, so the results are bit-identical to it; costs at
+  least the detector's pass over a blank image (~0.8 ms at 640 x 480 here), so it only pays on
+  frames where full detection is expensive (noise, texture).
+
+A full-frame pass is made
+instead when ROI tracking is off, no track is held, a track ended in the previous step, a live
+track missed its previous frame (it may be outside its window), ``full_frame_every`` frames have
+passed since the last full pass (this is how tags that newly enter the view are found: up to
+``full_frame_every - 1`` frames late), or the merged windows cover more than
+``roi_max_area_fraction`` of the image (a full pass is about as cheap).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import cv2
+import numpy as np
+
+from vision.depth import DepthReading, depth_at
+from vision.detect import DetectorSettings, TagDetection, TagDetector
+from vision.tracks import TagTrack, TagTracker, TrackerConfig
+
+Window = tuple[int, int, int, int]
+_DEPTH_DTYPES = (np.dtype(np.uint16), np.dtype(np.float32), np.dtype(np.float64))
+
+
+@dataclass(frozen=True)
+class DepthOptions:
+    """Arguments of :func:`vision.depth.depth_at` used for every track (see there): window growth
+    ``start_radius``..``max_radius`` px until ``min_valid`` valid pixels; ``scale_mm`` mm per stored
+    unit (uint16 mm: 1.0; REP 118 float metres: 1000.0); valid range ``min_mm``..``max_mm``."""
+
+    min_valid: int = 5
+    start_radius: int = 1
+    max_radius: int = 15
+    scale_mm: float = 1.0
+    min_mm: float = 50.0
+    max_mm: float = 10000.0
+
+
+@dataclass(frozen=True)
+class VisionConfig:
+    """Configuration of :class:`VisionStep` (see the module doc for the ROI rules).
+
+    ``full_frame_every``: a full-frame pass at least every this many frames (1 = always);
+    ``roi_margin_px``: fixed window margin beyond the tag's circumradius, px (>= 8 * quad_decimate);
+    ``roi_margin_sigma``: extra margin in std of the predicted position; ``roi_method``: "crop" or
+    "mask" (see the module doc); ``roi_max_area_fraction``:
+    above this share of the image covered by windows, search the full frame; ``camera``
+    (fx, fy, cx, cy px) and ``tag_size_mm`` (black-square edge): give both for detection poses.
+    """
+
+    detector: DetectorSettings = field(default_factory=DetectorSettings)
+    tracker: TrackerConfig = field(default_factory=TrackerConfig)
+    roi_tracking: bool = True
+    full_frame_every: int = 10
+    roi_margin_px: float = 24.0
+    roi_margin_sigma: float = 4.0
+    roi_method: str = "crop"
+    roi_max_area_fraction: float = 0.5
+    camera: Any = None
+    tag_size_mm: float | None = None
+    depth: DepthOptions = field(default_factory=DepthOptions)
+
+    def __post_init__(self) -> None:
+        if int(self.full_frame_every) != self.full_frame_every or self.full_frame_every < 1:
+            raise ValueError(f"full_frame_every must be an integer >= 1, "
+                             f"got {self.full_frame_every!r}")
+        need = 8.0 * self.detector.quad_decimate
+        if not (math.isfinite(self.roi_margin_px) and self.roi_margin_px >= need):
+            raise ValueError(f"roi_margin_px must be >= 8 * quad_decimate = {need:g} px (closer "
+                             f"to a window edge the detector may miss or move a tag), "
+                             f"got {self.roi_margin_px!r}")
+        if not (math.isfinite(self.roi_margin_sigma) and self.roi_margin_sigma >= 0):
+            raise ValueError(f"roi_margin_sigma must be finite and >= 0, "
+                             f"got {self.roi_margin_sigma!r}")
+        if self.roi_method not in ("crop", "mask"):
+            raise ValueError(f"roi_method must be 'crop' or 'mask', got {self.roi_method!r}")
+        if not 0.0 < self.roi_max_area_fraction <= 1.0:
+            raise ValueError(f"roi_max_area_fraction must be in (0, 1], "
+                             f"got {self.roi_max_area_fraction!r}")
+        if (self.camera is None) != (self.tag_size_mm is None):
+            raise ValueError("give both camera and tag_size_mm for poses, or neither")
+
+
+@dataclass(frozen=True, eq=False)
+class TrackedTag:
+    """Snapshot of one track after a step (the tracker's objects change in place; this does not).
+
+    ``center`` (u, v) px and ``velocity`` px/s, filtered, at the step's timestamp; ``covariance``:
+    4 x 4 of [u, v, du/dt, dv/dt] (px^2, px^2/s, px^2/s^2); ``stationary``: ``is_stationary()``
+    with the tracker config's defaults; ``last_seen``: time (s) of the last accepted measurement;
+    ``end_reason``: None, "missed" or "relocated"; ``depth``: reading at ``center`` when a depth
+    image was given (invalid, ``mm=None``, when the centre lies outside the image).
+    """
+
+    tag_id: Any
+    serial: int
+    center: tuple[float, float]
+    velocity: tuple[float, float]
+    covariance: np.ndarray
+    stationary: bool
+    hits: int
+    missed: int
+    age: int
+    last_seen: float
+    end_reason: str | None = None
+    depth: DepthReading | None = None
+
+    @property
+    def speed(self) -> float:
+        """|velocity|, px/s."""
+        return math.hypot(*self.velocity)
+
+    @property
+    def center_sigma_px(self) -> float:
+        """Std of the centre along its least certain direction, px."""
+        return _largest_sigma(self.covariance[:2, :2])
+
+    @classmethod
+    def of(cls, track: TagTrack, depth: DepthReading | None = None) -> TrackedTag:
+        cov = track.covariance
+        cov.setflags(write=False)
+        return cls(track.tag_id, track.serial, track.center, track.velocity, cov,
+                   track.is_stationary(), track.hits, track.missed, track.age, track.last_seen,
+                   track.end_reason, depth)
+
+
+@dataclass(frozen=True)
+class VisionDiagnostics:
+    """How a frame was searched. ``frame``: step index (0-based); ``full_frame``: whole image
+    searched; ``reason``: why ("roi" for window search; for full passes "roi_off", "no_tracks",
+    "track_lost", "track_missed", "periodic", "roi_area"); ``rois``: the windows searched (the
+    whole image on a full pass); ``searched_fraction``: their area over the image's;
+    ``detect_s``: seconds spent on grey conversion and detection (None without a ``timer``)."""
+
+    frame: int
+    full_frame: bool
+    reason: str
+    rois: tuple[Window, ...]
+    searched_fraction: float
+    detect_s: float | None
+
+
+@dataclass(frozen=True)
+class VisionResult:
+    """One step's output. ``detections``: sorted by id, then centre (y, x); ``tracks``: live
+    confirmed tracks, sorted by serial; ``lost``: tracks that ended in this step."""
+
+    timestamp: float
+    detections: tuple[TagDetection, ...]
+    tracks: tuple[TrackedTag, ...]
+    lost: tuple[TrackedTag, ...]
+    diagnostics: VisionDiagnostics
+
+    def track(self, tag_id: Any) -> TrackedTag | None:
+        """The confirmed track of ``tag_id`` in this result, or None."""
+        return next((tr for tr in self.tracks if tr.tag_id == tag_id), None)
+
+
+def _largest_sigma(p2: np.ndarray) -> float:
+    a, d, b = float(p2[0, 0]), float(p2[1, 1]), 0.5 * float(p2[0, 1] + p2[1, 0])
+    return math.sqrt(max(0.5 * (a + d) + math.hypot(0.5 * (a - d), b), 0.0))
+
+
+def _gray(image: np.ndarray) -> np.ndarray:
+    """2-D uint8 grey from grey or BGR (already checked)."""
+    if image.ndim == 2:
+        return image
+    return cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_BGR2GRAY)
+
+
+def _check_image(image: Any) -> tuple[int, int]:
+    if image is None:
+        raise ValueError("image is None (was the frame read?)")
+    if not isinstance(image, np.ndarray):
+        raise ValueError(f"image must be a numpy array, got {type(image).__name__}")
+    if image.dtype != np.uint8:
+        raise ValueError(f"image must be uint8 (grey or BGR), got dtype {image.dtype}")
+    if not (image.ndim == 2 or (image.ndim == 3 and image.shape[2] == 3)) or image.size == 0:
+        raise ValueError(f"image must be non-empty 2-D grey (H, W) or BGR (H, W, 3), "
+                         f"got shape {image.shape}")
+    return int(image.shape[0]), int(image.shape[1])
+
+
+def _check_depth(depth: Any, shape: tuple[int, int]) -> np.ndarray:
+    if not isinstance(depth, np.ndarray):
+        raise ValueError(f"depth must be a numpy array, got {type(depth).__name__}")
+    if depth.dtype not in _DEPTH_DTYPES:
+        raise ValueError(f"depth must be uint16 (mm) or float32/float64 (unit from "
+                         f"DepthOptions.scale_mm), got dtype {depth.dtype}")
+    if depth.shape != shape:
+        raise ValueError(f"depth shape {depth.shape} differs from the image's {shape} "
+                         f"(give a depth image registered to the colour image)")
+    return depth
+
+
+def merge_windows(windows: list[Window]) -> list[Window]:
+    """Merge overlapping half-open windows (x0, y0, x1, y1) into their bounding boxes until none
+    overlap; sorted by (y0, x0)."""
+    out = list(windows)
+    merged = True
+    while merged:
+        merged = False
+        for i in range(len(out)):
+            for j in range(i + 1, len(out)):
+                a, b = out[i], out[j]
+                if a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3]:
+                    out[i] = (min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3]))
+                    del out[j]
+                    merged = True
+                    break
+            if merged:
+                break
+    return sorted(out, key=lambda w: (w[1], w[0]))
+
+
+class VisionStep:
+    """Detection + tracking + depth, one call per frame (see the module doc).
+
+    ``timer``: optional monotonic clock (s) used only to fill ``diagnostics.detect_s``, e.g.
+    ``time.perf_counter``. Not thread-safe: one caller per instance.
+    """
+
+    def __init__(self, config: VisionConfig | None = None, *,
+                 timer: Callable[[], float] | None = None) -> None:
+        self.config = config or VisionConfig()
+        self._detector = TagDetector(self.config.detector)
+        self._align = self.config.detector._roi_alignment()
+        self._timer = timer
+        self._depth_kw = asdict(self.config.depth)
+        self._buffer: np.ndarray | None = None
+        self.reset()
+
+    @property
+    def tracker(self) -> TagTracker:
+        """The underlying tracker (live ``TagTrack`` objects, ``predict``)."""
+        return self._tracker
+
+    def reset(self) -> None:
+        """Forget all tracks and timing state."""
+        self._tracker = TagTracker(self.config.tracker)
+        self._radius: dict[Any, float] = {}
+        self._frame = 0
+        self._since_full = 0
+        self._lost_last = False
+
+    def step(self, image: np.ndarray, timestamp: float,
+             depth: np.ndarray | None = None) -> VisionResult:
+        """Process one frame: ``image`` 2-D uint8 grey or H x W x 3 uint8 BGR; ``timestamp`` s,
+        finite and later than the previous step's; ``depth`` optional H x W depth image registered
+        to ``image`` (uint16 mm, or float with ``DepthOptions.scale_mm``).
+
+        Raises ValueError (and leaves the state unchanged) for a bad image, depth or timestamp.
+        """
+        t = float(timestamp)
+        if not math.isfinite(t):
+            raise ValueError(f"timestamp must be finite seconds, got {timestamp!r}")
+        last = self._tracker.time
+        if last is not None and not t > last:
+            raise ValueError(f"timestamps must increase: got {t} s after {last} s")
+        shape = _check_image(image)
+        if depth is not None:
+            depth = _check_depth(depth, shape)
+
+        full, reason, windows = self._plan(t, shape)
+        t0 = self._timer() if self._timer else None
+        detections = self._detect(image, windows if not full else None)
+        detect_s = self._timer() - t0 if self._timer else None
+
+        confirmed = self._tracker.update(detections, t)
+        lost = self._tracker.lost
+        for det in detections:
+            c = det.corners_array() - np.asarray(det.center)
+            self._radius[det.id] = float(np.hypot(c[:, 0], c[:, 1]).max())
+        for tr in lost:
+            if self._tracker.get(tr.tag_id) is None:
+                self._radius.pop(tr.tag_id, None)
+
+        tracks = tuple(TrackedTag.of(tr, None if depth is None else self._depth(depth, tr))
+                       for tr in confirmed)
+        h, w = shape
+        rois = ((0, 0, w, h),) if full else tuple(windows)
+        area = sum((x1 - x0) * (y1 - y0) for x0, y0, x1, y1 in rois)
+        diag = VisionDiagnostics(self._frame, full, reason, rois, area / float(w * h), detect_s)
+        self._frame += 1
+        self._since_full = 0 if full else self._since_full + 1
+        self._lost_last = bool(lost)
+        return VisionResult(t, tuple(detections), tracks,
+                            tuple(TrackedTag.of(tr) for tr in lost), diag)
+
+    # --- internals ---
+    def _plan(self, t: float, shape: tuple[int, int]) -> tuple[bool, str, list[Window]]:
+        cfg = self.config
+        live = self._tracker.tracks
+        if not cfg.roi_tracking:
+            return True, "roi_off", []
+        if not live:
+            return True, "no_tracks", []
+        if self._lost_last:
+            return True, "track_lost", []
+        if any(tr.missed for tr in live):
+            return True, "track_missed", []
+        if self._since_full + 1 >= cfg.full_frame_every:
+            return True, "periodic", []
+        h, w = shape
+        boxes = []
+        for tr in live:
+            x, p = tr.predict(t)
+            half = (self._radius.get(tr.tag_id, 0.0) + cfg.roi_margin_px
+                    + cfg.roi_margin_sigma * _largest_sigma(p[:2, :2])
+                    + math.hypot(x[2], x[3]) * (t - tr.last_time))
+            x0, y0 = max(math.floor(x[0] - half), 0), max(math.floor(x[1] - half), 0)
+            x1, y1 = min(math.ceil(x[0] + half) + 1, w), min(math.ceil(x[1] + half) + 1, h)
+            if x1 > x0 and y1 > y0:
+                boxes.append((x0, y0, x1, y1))
+        windows = merge_windows(boxes)
+        area = sum((x1 - x0) * (y1 - y0) for x0, y0, x1, y1 in windows)
+        if area > cfg.roi_max_area_fraction * w * h:
+            return True, "roi_area", []
+        return False, "roi", windows
+
+    def _detect(self, image: np.ndarray, windows: list[Window] | None) -> list[TagDetection]:
+        cfg = self.config
+        kw = {"camera": cfg.camera, "tag_size_mm": cfg.tag_size_mm}
+        if windows is None:
+            return self._detector.detect(_gray(image), **kw)
+        if cfg.roi_method == "mask":
+            buf = self._mask_buffer(image.shape[:2])
+            for x0, y0, x1, y1 in windows:
+                buf[y0:y1, x0:x1] = _gray(image[y0:y1, x0:x1])
+            found = self._detector.detect(buf, **kw)
+            return [d for d in found if any(x0 - 0.5 <= d.center[0] < x1 - 0.5
+                                            and y0 - 0.5 <= d.center[1] < y1 - 0.5
+                                            for x0, y0, x1, y1 in windows)]
+        if image.ndim == 2:
+            gray = image
+        else:  # convert only what the detector will read: each window from its aligned start
+            gray = self._mask_buffer(image.shape[:2])
+            for x0, y0, x1, y1 in windows:
+                ox, oy = x0 - x0 % self._align, y0 - y0 % self._align
+                gray[oy:y1, ox:x1] = _gray(image[oy:y1, ox:x1])
+        out = []
+        for win in windows:
+            out.extend(self._detector.detect(gray, roi=win, **kw))
+        out.sort(key=lambda d: (d.id, d.center[1], d.center[0]))
+        return out
+
+    def _mask_buffer(self, shape: tuple[int, int]) -> np.ndarray:
+        """A zeroed uint8 image of ``shape``, reused between frames."""
+        if self._buffer is None or self._buffer.shape != shape:
+            self._buffer = np.zeros(shape, np.uint8)
+        else:
+            self._buffer.fill(0)
+        return self._buffer
+
+    def _depth(self, depth: np.ndarray, track: TagTrack) -> DepthReading:
+        u, v = track.center
+        rows, cols = depth.shape
+        if not (-0.5 <= u < cols - 0.5 and -0.5 <= v < rows - 0.5):
+            return DepthReading(mm=None, valid=False, radius=0, n_valid=0)
+        return depth_at(depth, u, v, **self._depth_kw)
