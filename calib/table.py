@@ -334,7 +334,7 @@ def _visible(detections: Sequence, layout: Layout, needed: Sequence[int]) -> dic
     for d in detections:
         if d.id in layout.tags and d.id not in seen:
             seen[d.id] = d
-    missing = [i for i in needed if i not in seen]
+    missing = sorted(i for i in needed if i not in seen)
     if missing:
         ids = ", ".join(str(i) for i in missing)
         raise CalibrationError(f"layout tag(s) {ids} not visible in the image "

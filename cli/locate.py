@@ -12,8 +12,8 @@ import click
 @click.argument("source", type=str)
 @click.option("--table", "table_path", required=True, metavar="FILE",
               help="Table calibration file (armsm calibrate table).")
-@click.option("--height", "height_mm", type=float, default=None, metavar="MM",
-              help="Height of the bricks' tops above the table (default: the brick config's).")
+@click.option("--height", "height_mm", type=float, default=0.0, show_default=True, metavar="MM",
+              help="Height of the bricks' tops above the table (a brick's height).")
 @click.option("--tag-height", "tag_height_mm", type=float, default=0.0, show_default=True,
               metavar="MM", help="Height of the tags above the table.")
 @click.option("--bricks/--no-bricks", default=True, show_default=True,
@@ -23,7 +23,7 @@ import click
 @click.option("--frames", type=click.IntRange(min=1), default=None,
               help="For a camera URI: frames to use (default: all).")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON list of objects.")
-def locate(source: str, table_path: str, height_mm: float | None, tag_height_mm: float,
+def locate(source: str, table_path: str, height_mm: float, tag_height_mm: float,
            bricks: bool, decimate: float, frames: int | None, as_json: bool) -> None:
     """Locate tags and bricks in SOURCE: an image file, or a camera URI (recorded://DIR,
     sim://scene.yaml, opencv://0) whose frames are tracked and smoothed."""
@@ -35,7 +35,7 @@ def locate(source: str, table_path: str, height_mm: float | None, tag_height_mm:
 
     cal = load_table(table_path)
     settings = DetectorSettings(family=cal.layout.family, quad_decimate=decimate)
-    brick_height = 15.0 if height_mm is None else height_mm
+    brick_height = height_mm
     if "://" not in source:
         import cv2
 

@@ -63,14 +63,14 @@ def _register() -> None:
     from cli.arm import arm
     from cli.calibrate import calibrate
     from cli.detect import detect
+    from cli.locate import locate
     from cli.record import record
     from cli.sim import sim
+    from cli.table import table
 
-    cli.add_command(arm)
-    cli.add_command(calibrate)
-    cli.add_command(detect)
-    cli.add_command(record)
-    cli.add_command(sim)
+    calibrate.add_command(table)
+    for command in (arm, calibrate, detect, locate, record, sim):
+        cli.add_command(command)
 
 
 _register()
