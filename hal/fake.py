@@ -3,8 +3,9 @@
 It behaves like a Dobot Magician without any wire: the same kinematics and limits, a command
 queue executed one motion after another, motion time from distance and speed, poses interpolated
 in joint space, and an exact record of every command (``commands``). Faults on demand:
-``schedule_alarm`` raises an alarm at a given time (a motion in progress stops where it is) and
-``disconnect`` makes every later call fail as an arm that stopped answering.
+``schedule_alarm`` raises an alarm at a given time (a motion in progress stops where it is),
+``stall`` freezes motions (for timeouts) and ``disconnect`` makes every later call fail as an
+arm that stopped answering.
 
 Time comes from ``self.clock``: by default a ``ManualClock`` (``wait`` then returns at once,
 advancing virtual time); ``fake://?realtime=1`` uses the system clock.
@@ -76,11 +77,26 @@ class FakeArm(Arm):
         self._epoch = 0
         self._done_index = 0
         self._done_at_stop: dict[int, int] = {}
+        self._stalled_at: float | None = None
 
     # -- faults -------------------------------------------------------------------------------
     def schedule_alarm(self, code: int, after_s: float = 0.0) -> None:
         """Raise alarm ``code`` ``after_s`` seconds from now (clock time)."""
         self._scheduled.append((self.clock.now() + after_s, code))
+
+    def stall(self, stalled: bool = True) -> None:
+        """A stalled arm answers but its motions make no progress (a jammed joint, an obstacle):
+        for testing motion timeouts. ``stall(False)`` lets them continue."""
+        self._advance()
+        now = self.clock.now()
+        if stalled and self._stalled_at is None:
+            self._stalled_at = now
+        elif not stalled and self._stalled_at is not None:
+            for job in self._queue:
+                if job.start is not None:
+                    job.start += now - self._stalled_at
+            self._free_at += now - self._stalled_at
+            self._stalled_at = None
 
     def disconnect(self) -> None:
         """From now on every call raises ``NotRespondingError``."""
@@ -96,7 +112,7 @@ class FakeArm(Arm):
         self.commands.append(FakeCommand(self.clock.now(), name, tuple(args)))
 
     def _advance(self) -> None:
-        now = self.clock.now()
+        now = self.clock.now() if self._stalled_at is None else self._stalled_at
         alarm_t = min((t for t, _ in self._scheduled), default=math.inf)
         t = min(now, alarm_t)
         while self._queue and not self._alarms:

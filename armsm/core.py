@@ -1,0 +1,247 @@
+"""The machinery every armsm state machine shares, on top of transitions' HierarchicalMachine.
+
+A machine is declared as data — a ``STATES`` table and a ``TRANSITIONS`` table, as transitions
+takes them — and behaviour is attached by name:
+
+* ``step_<state>(self)`` runs once per camera frame while ``<state>`` (the full nested name,
+  e.g. ``grasping_approach``; a parent's ``step_grasping`` is the fallback) is active;
+* ``enter_<state>(self)`` runs once after the machine has entered ``<state>``.
+
+Both run inside ``step(frame)``, never inside transitions' callbacks, so an exception from the
+arm cannot leave the model half-way through a transition (transitions does not roll back): a
+``HalError`` raised by a handler is turned into the ``fault`` trigger with the error as reason.
+Nothing here sleeps or reads the wall clock: time comes from the injected ``Clock`` and
+advances only between steps. Per-state timeouts compare the clock with the entry time.
+
+Every transition is logged as an ``Event`` (time, from, to, trigger, reason, data) to an
+``EventLog`` (optionally a JSON-lines file) and to the transition listeners; decisions (a grasp
+target, a plan) go to the decision listeners and the log as well.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, ClassVar, TextIO
+
+from transitions.extensions import HierarchicalMachine
+
+from hal.clock import Clock, SystemClock
+from hal.errors import HalError
+
+SEP = "_"  # transitions' default nested-state separator; state names never contain it
+
+
+def _jsonable(value: Any) -> Any:
+    """``value`` made JSON-serialisable (tuples, numpy scalars/arrays, dataclasses)."""
+    if hasattr(value, "as_dict"):
+        return _jsonable(value.as_dict())
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if hasattr(value, "tolist"):
+        return value.tolist()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+@dataclass(frozen=True)
+class Event:
+    """One line of the event log. ``kind`` is ``transition`` or ``decision``; ``t`` is clock
+    time in seconds."""
+
+    t: float
+    kind: str
+    src: str
+    dst: str
+    trigger: str
+    reason: str = ""
+    data: dict = field(default_factory=dict)
+
+    def as_dict(self) -> dict:
+        return {"time": round(self.t, 6), "kind": self.kind, "from": self.src, "to": self.dst,
+                "trigger": self.trigger, "reason": self.reason, "data": _jsonable(self.data)}
+
+
+class EventLog:
+    """Events in memory and, with ``sink``, as JSON lines (flushed line by line)."""
+
+    def __init__(self, sink: TextIO | None = None) -> None:
+        self.events: list[Event] = []
+        self.sink = sink
+
+    def append(self, event: Event) -> None:
+        self.events.append(event)
+        if self.sink is not None:
+            self.sink.write(json.dumps(event.as_dict()) + "\n")
+            self.sink.flush()
+
+    def states(self) -> list[str]:
+        """The sequence of states entered, starting with the first transition's source."""
+        tr = [e for e in self.events if e.kind == "transition"]
+        return ([tr[0].src] if tr else []) + [e.dst for e in tr]
+
+    def reasons(self, trigger: str | None = None) -> list[str]:
+        return [e.reason for e in self.events
+                if e.kind == "transition" and (trigger is None or e.trigger == trigger)]
+
+
+class MachineBase:
+    """Base of the armsm machines; subclasses define ``STATES``, ``TRANSITIONS`` and handlers.
+
+    Every machine also has ``stop`` (from any state to ``stopped``) and ``fault`` (from any
+    state but ``stopped`` to ``fault``). ``TIMEOUTS`` maps a state name (full nested name or a
+    parent) to seconds; exceeding it fires ``fault`` with a reason naming the state.
+    """
+
+    STATES: ClassVar[list] = []
+    TRANSITIONS: ClassVar[list] = []
+    INITIAL: ClassVar[str] = "idle"
+    COMMON_TRANSITIONS: ClassVar[list] = [
+        {"trigger": "stop", "source": "*", "dest": "stopped"},
+        {"trigger": "fault", "source": "*", "dest": "fault", "unless": "_is_stopped"},
+    ]
+
+    def __init__(self, clock: Clock | None = None, log: EventLog | None = None,
+                 timeouts: dict[str, float] | None = None) -> None:
+        self.clock = clock or SystemClock()
+        self.log = log or EventLog()
+        self.timeouts = dict(timeouts or {})
+        self.now = self.clock.now()
+        self.entered_at = self.now
+        self.frame: Any = None
+        self.steps = 0
+        self._pending_entry: str | None = None
+        self._transition_listeners: list[Callable[[Event], None]] = []
+        self._decision_listeners: list[Callable[[Event], None]] = []
+        self.machine = HierarchicalMachine(
+            model=self, states=self.STATES,
+            transitions=list(self.TRANSITIONS) + list(self.COMMON_TRANSITIONS),
+            initial=self.INITIAL, auto_transitions=False, ignore_invalid_triggers=True,
+        )
+
+    # -- the machine as a value -------------------------------------------------------------
+    @classmethod
+    def state_names(cls) -> list[str]:
+        """Every state, nested ones with their full name (``grasping_approach``)."""
+        out: list[str] = []
+
+        def walk(items: list, prefix: str) -> None:
+            for s in items:
+                name = s if isinstance(s, str) else s["name"]
+                out.append(prefix + name)
+                if isinstance(s, dict) and s.get("children"):
+                    walk(s["children"], prefix + name + SEP)
+
+        walk(cls.STATES, "")
+        return out
+
+    def is_in(self, name: str) -> bool:
+        """True in ``name`` or in any of its substates."""
+        return self.state == name or self.state.startswith(name + SEP)
+
+    # -- listeners ----------------------------------------------------------------------------
+    def on_transition(self, listener: Callable[[Event], None]) -> None:
+        """Call ``listener(event)`` after every transition."""
+        self._transition_listeners.append(listener)
+
+    def on_decision(self, listener: Callable[[Event], None]) -> None:
+        """Call ``listener(event)`` for every decision (``Event.kind == "decision"``)."""
+        self._decision_listeners.append(listener)
+
+    def decide(self, what: str, reason: str = "", **data: Any) -> None:
+        """Record a decision (e.g. ``grasp``, ``plan``, ``skip``) and tell the listeners."""
+        ev = Event(self.now, "decision", self.state, self.state, what, reason, data)
+        self.log.append(ev)
+        for cb in self._decision_listeners:
+            cb(ev)
+
+    # -- firing -------------------------------------------------------------------------------
+    def _is_stopped(self) -> bool:
+        return self.state == "stopped"
+
+    def fire(self, trigger: str, reason: str = "", **data: Any) -> bool:
+        """Fire ``trigger``; log and notify if the state changed. Returns whether it did."""
+        src = self.state
+        if trigger not in self.machine.get_triggers(src):
+            return False
+        if not self.trigger(trigger):
+            return False
+        if self.state == src and trigger in ("stop", "fault"):
+            return False  # already there: nothing to log (other self-transitions re-enter)
+        self.entered_at = self.now
+        self._pending_entry = self.state
+        ev = Event(self.now, "transition", src, self.state, trigger, reason, data)
+        self.log.append(ev)
+        for cb in self._transition_listeners:
+            cb(ev)
+        return True
+
+    def _handler(self, prefix: str) -> Callable[[], Any] | None:
+        name = self.state
+        while True:
+            fn = getattr(self, prefix + name, None)
+            if fn is not None:
+                return fn
+            if SEP not in name:
+                return None
+            name = name.rsplit(SEP, 1)[0]
+
+    def _timeout(self) -> float | None:
+        name = self.state
+        while True:
+            if name in self.timeouts:
+                return self.timeouts[name]
+            if SEP not in name:
+                return None
+            name = name.rsplit(SEP, 1)[0]
+
+    # -- driving ------------------------------------------------------------------------------
+    def step(self, frame: Any = None) -> str:
+        """Advance by one camera frame (``None``: no frame this time). Returns the state."""
+        self.now = self.clock.now()
+        self.frame = frame
+        self.steps += 1
+        try:
+            self._run_entries()
+            limit = self._timeout()
+            if limit is not None and self.now - self.entered_at > limit:
+                self.on_timeout(limit)
+            else:
+                fn = self._handler("step_")
+                if fn is not None:
+                    fn()
+            self._run_entries()
+        except HalError as exc:
+            self.handle_error(exc)
+        return self.state
+
+    def _run_entries(self) -> None:
+        for _ in range(32):  # entry actions may move on at once; bounded
+            state = self._pending_entry
+            if state is None:
+                return
+            self._pending_entry = None
+            fn = getattr(self, "enter_" + state, None)
+            if fn is not None:
+                fn()
+        raise RuntimeError(f"{type(self).__name__}: entry actions keep changing state")
+
+    def on_timeout(self, limit: float) -> None:
+        """Called when the current state outlived its timeout; default: ``fault``."""
+        self.fire("fault", f"timeout: {self.state} took more than {limit:g} s")
+
+    def handle_error(self, exc: HalError) -> None:
+        """A HAL error inside a handler; default: ``fault`` with the error as reason."""
+        try:
+            self._pending_entry = None
+            self.fire("fault", f"{type(exc).__name__}: {exc}")
+            self._run_entries()
+        except HalError as again:
+            # the fault state's own entry failed (arm gone): stop, logging why
+            self.fire("stop", f"{type(again).__name__} while handling a fault: {again}")
+            self._pending_entry = None

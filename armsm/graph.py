@@ -1,0 +1,114 @@
+"""Diagrams of a machine's tables: Mermaid ``stateDiagram-v2`` (no graphviz needed) and dot.
+
+Rendered straight from ``STATES`` and ``TRANSITIONS``, so the picture is the declaration; with a
+``current`` state name the active state (and its parents) are highlighted.
+"""
+
+from __future__ import annotations
+
+from armsm.core import SEP, MachineBase
+
+
+def _transitions(cls: type[MachineBase]) -> list[tuple[str, str, str]]:
+    out = []
+    for t in list(cls.TRANSITIONS) + list(cls.COMMON_TRANSITIONS):
+        if isinstance(t, dict):
+            trig, src, dst = t["trigger"], t["source"], t["dest"]
+        else:
+            trig, src, dst = t[0], t[1], t[2]
+        for s in (src if isinstance(src, list) else [src]):
+            out.append((trig, s, dst))
+    return out
+
+
+def _compounds(cls: type[MachineBase]) -> dict[str, dict]:
+    """Full name -> declaration of every state that has children."""
+    out: dict[str, dict] = {}
+
+    def walk(items: list, prefix: str) -> None:
+        for s in items:
+            if isinstance(s, dict) and s.get("children"):
+                out[prefix + s["name"]] = s
+                walk(s["children"], prefix + s["name"] + SEP)
+
+    walk(cls.STATES, "")
+    return out
+
+
+def _first(decl: dict) -> str:
+    first = decl["children"][0]
+    return decl.get("initial") or (first if isinstance(first, str) else first["name"])
+
+
+def _leaf(cls: type[MachineBase], name: str) -> str:
+    """The leaf a transition to ``name`` ends in (a compound state's initial child)."""
+    comp = _compounds(cls)
+    while name in comp:
+        name = name + SEP + _first(comp[name])
+    return name
+
+
+def _mid(name: str) -> str:
+    return name.replace(SEP, "__")
+
+
+def mermaid(cls: type[MachineBase], current: str | None = None) -> str:
+    """A Mermaid state diagram of ``cls`` (``*`` sources drawn from a note-like pseudo state)."""
+    lines = ["stateDiagram-v2", f"    [*] --> {_mid(cls.INITIAL)}"]
+
+    def walk(items: list, prefix: str, indent: str) -> None:
+        for s in items:
+            name = s if isinstance(s, str) else s["name"]
+            full = prefix + name
+            if isinstance(s, dict) and s.get("children"):
+                lines.append(f"{indent}state {_mid(full)} {{")
+                lines.append(f"{indent}    [*] --> {_mid(full + SEP + _first(s))}")
+                walk(s["children"], full + SEP, indent + "    ")
+                lines.append(f"{indent}}}")
+            else:
+                lines.append(f"{indent}{_mid(full)}: {name}")
+
+    walk(cls.STATES, "", "    ")
+    for trig, src, dst in _transitions(cls):
+        if src == "*":
+            lines.append(f"    any --> {_mid(dst)}: {trig}")
+        else:
+            lines.append(f"    {_mid(src)} --> {_mid(dst)}: {trig}")
+    if any(src == "*" for _, src, _ in _transitions(cls)):
+        lines.append("    any: (any state)")
+    if current:
+        lines.append("    classDef active fill:#f96,stroke:#333,stroke-width:2px")
+        parts = current.split(SEP)
+        for i in range(1, len(parts) + 1):
+            lines.append(f"    class {_mid(SEP.join(parts[:i]))} active")
+    return "\n".join(lines) + "\n"
+
+
+def dot(cls: type[MachineBase], current: str | None = None) -> str:
+    """A graphviz dot digraph of ``cls``, nested states as clusters."""
+    lines = [f"digraph {cls.__name__} {{", "    compound=true;",
+             "    node [shape=box, style=rounded];",
+             f'    start [shape=point]; start -> "{_leaf(cls, cls.INITIAL)}";']
+    active = set()
+    if current:
+        parts = current.split(SEP)
+        active = {SEP.join(parts[:i]) for i in range(1, len(parts) + 1)}
+
+    def walk(items: list, prefix: str, indent: str) -> None:
+        for s in items:
+            name = s if isinstance(s, str) else s["name"]
+            full = prefix + name
+            if isinstance(s, dict) and s.get("children"):
+                lines.append(f'{indent}subgraph "cluster_{full}" {{ label="{name}";')
+                walk(s["children"], full + SEP, indent + "    ")
+                lines.append(f"{indent}}}")
+            else:
+                style = ', style="rounded,filled", fillcolor="#ff9966"' if full in active else ""
+                lines.append(f'{indent}"{full}" [label="{name}"{style}];')
+
+    walk(cls.STATES, "", "    ")
+    for trig, src, dst in _transitions(cls):
+        s = "any" if src == "*" else _leaf(cls, src)
+        lines.append(f'    "{s}" -> "{_leaf(cls, dst)}" [label="{trig}"];')
+    lines.append("}")
+    return "\n".join(lines) + "\n"

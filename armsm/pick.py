@@ -1,0 +1,293 @@
+"""Pick and place (seed 001): a fixed camera over the table, bricks carried to the drop-off tag
+of their colour once the semaphore turns green.
+
+    waiting ──green──▶ perceiving ──perceived──▶ planning ──next_move/grip/release──▶ executing
+       ▲                  │ red                     │ nothing                      {move, grip,
+       │                  ▼                         ▼                               release}
+       └──── homed ◀── homing ◀── home ── done ◀───────── finished ──────────────────┘
+                                                 paused ◀─pause─ (red while executing: after
+                                                   └──resume──▶   the current motion)
+    fault (any state): halt; clear alarms and home where safe (``recover``), else stopped.
+
+The machine never blocks: motions are started on entering an executing state and polled once
+per ``step(frame)``; every motion has a timeout (expected time + margin). Frames are camera
+frames (``hal.camera.CameraFrame``) or None when the camera gave none.
+"""
+
+from __future__ import annotations
+
+import statistics
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+from armsm.core import EventLog, MachineBase
+from armsm.plan import PickConfig, Plan, Step, cluster, plan_pick_and_place
+from calib.locate import Located, locate_bricks, locate_tracks
+from calib.table import TableCalibration
+from hal.arm import Arm, Motion
+from hal.clock import Clock
+from hal.errors import AlarmError, NotRespondingError
+from vision.bricks import BrickConfig, default_config, detect_bricks, tag_exclusions
+from vision.detect import DetectorSettings
+from vision.pipeline import VisionConfig, VisionStep
+
+
+@dataclass
+class PickMachineConfig:
+    """Everything the pick-and-place machine needs besides the arm and the table calibration.
+
+    ``perceive_frames``: frames observed before planning; ``min_seen``: frames a brick or drop
+    tag must be seen in to count; ``cluster_mm``: observations of one object across frames lie
+    within this; ``motion_margin_s``: a motion may take its expected time plus this;
+    ``camera_timeout_s``: no frame for this long while perceiving is a fault.
+    """
+
+    pick: PickConfig = field(default_factory=PickConfig)
+    vision: VisionConfig = field(default_factory=lambda: VisionConfig(
+        detector=DetectorSettings(quad_decimate=1.0), roi_tracking=False))
+    bricks: BrickConfig = field(default_factory=default_config)
+    perceive_frames: int = 5
+    min_seen: int = 3
+    cluster_mm: float = 12.0
+    motion_margin_s: float = 10.0
+    camera_timeout_s: float = 2.0
+    home_when_done: bool = True
+    timeouts: dict[str, float] = field(default_factory=lambda: {
+        "perceiving": 30.0, "homing": 60.0})
+
+
+class PickAndPlace(MachineBase):
+    """The pick-and-place machine; see the module docstring. Embed it as::
+
+        m = PickAndPlace(arm, table, config, clock=clock)
+        m.semaphore("green")
+        for frame in camera:
+            m.step(frame)
+    """
+
+    INITIAL: ClassVar[str] = "waiting"
+    STATES: ClassVar[list] = [
+        "waiting", "perceiving", "planning",
+        {"name": "executing", "children": ["move", "grip", "release"], "initial": "move"},
+        "paused", "done", "homing", "fault", "stopped",
+    ]
+    _RUN = ["planning", "executing_move", "executing_grip", "executing_release", "paused"]
+    TRANSITIONS: ClassVar[list] = [
+        ["green", "waiting", "perceiving"],
+        ["red", ["perceiving", "planning"], "waiting"],
+        ["perceived", "perceiving", "planning"],
+        ["nothing", "planning", "done"],
+        ["next_move", _RUN, "executing_move"],
+        ["next_grip", _RUN, "executing_grip"],
+        ["next_release", _RUN, "executing_release"],
+        ["pause", "executing", "paused"],
+        ["finished", "executing", "done"],
+        ["home", ["done", "fault"], "homing"],
+        ["homed", "homing", "waiting"],
+        ["recover", "fault", "homing"],
+    ]
+
+    def __init__(self, arm: Arm, table: TableCalibration, config: PickMachineConfig | None = None,
+                 *, clock: Clock | None = None, log: EventLog | None = None) -> None:
+        self.config = config or PickMachineConfig()
+        super().__init__(clock or arm.clock, log, self.config.timeouts)
+        self.arm, self.table = arm, table
+        self.pick = self.config.pick
+        if self.pick.table_z_mm != table.table_z_mm:
+            from dataclasses import replace
+
+            self.pick = replace(self.pick, table_z_mm=table.table_z_mm)
+        self.vision = VisionStep(self.config.vision)
+        self.plan: Plan | None = None
+        self.index = 0
+        self.motion: Motion | None = None
+        self.deadline = 0.0
+        self.pause_requested = False
+        self.placed: list[int] = []
+        self.fault_reason = ""
+        self._bricks: list[Located] = []
+        self._tags: dict[int, list[Located]] = {}
+        self._frames = 0
+        self._last_frame_t = self.now
+
+    # -- public control ----------------------------------------------------------------------
+    def semaphore(self, color: str) -> None:
+        """``green`` starts (or resumes); ``red`` while executing pauses after the current motion
+        (and before starting: goes back to waiting)."""
+        if color not in ("green", "red"):
+            raise ValueError(f"semaphore colour must be 'green' or 'red', not {color!r}")
+        self.now = self.clock.now()
+        if color == "green":
+            self.pause_requested = False
+            if self.state == "paused":
+                self._start_step("resume")
+            else:
+                self.fire("green", "semaphore green")
+        else:
+            if self.is_in("executing"):
+                self.pause_requested = True
+                self.decide("pause-requested", "semaphore red: pausing after this motion")
+            else:
+                self.fire("red", "semaphore red")
+        self._run_entries()
+
+    def go(self) -> None:
+        """Same as ``semaphore("green")``."""
+        self.semaphore("green")
+
+    def stop(self, reason: str = "stop requested") -> None:  # noqa: D401 - a command
+        """Halt the arm now and go to ``stopped`` (from any state)."""
+        self.now = self.clock.now()
+        try:
+            self.arm.stop()
+        except (NotRespondingError, AlarmError) as exc:
+            reason += f" (arm stop failed: {exc})"
+        self.fire("stop", reason)
+
+    # -- perceiving ----------------------------------------------------------------------------
+    def enter_perceiving(self) -> None:
+        self.vision.reset()
+        self._bricks, self._tags, self._frames = [], {}, 0
+        self._last_frame_t = self.now
+
+    def step_perceiving(self) -> None:
+        f = self.frame
+        if f is None:
+            if self.now - self._last_frame_t > self.config.camera_timeout_s:
+                self.fire("fault", f"camera stopped: no frame for "
+                                   f"{self.now - self._last_frame_t:.1f} s while perceiving")
+            return
+        self._last_frame_t = self.now
+        self.table.check_image_size(f.size)
+        res = self.vision.step(f.image, f.timestamp)
+        corners = {d.id: d.corners for d in res.detections}
+        tracks = [_Track(t.tag_id, t.center) for t in res.tracks if t.tag_id in corners]
+        for t in locate_tracks(self.table, tracks, corners):
+            self._tags.setdefault(t.id, []).append(t)
+        bricks = detect_bricks(f.image, self.config.bricks, tag_exclusions(res.detections))
+        self._bricks += locate_bricks(self.table, bricks, self.pick.brick_height_mm)
+        self._frames += 1
+        if self._frames >= self.config.perceive_frames:
+            self.fire("perceived", f"{self._frames} frames observed",
+                      bricks=len(self._bricks), tags=sorted(self._tags))
+
+    # -- planning ------------------------------------------------------------------------------
+    def enter_planning(self) -> None:
+        need = self.config.min_seen
+        bricks = [_median(g) for g in cluster(self._bricks, self.config.cluster_mm)
+                  if len(g) >= need]
+        bricks.sort(key=lambda b: (b.x_mm ** 2 + b.y_mm ** 2, b.color))
+        tags = {i: _median(obs) for i, obs in self._tags.items() if len(obs) >= need}
+        self.plan = plan_pick_and_place(bricks, tags, self.pick, self.arm.check_target)
+        self.decide("plan", f"{len(bricks)} bricks, {len(self.plan.steps)} steps, "
+                            f"{len(self.plan.skipped)} skipped",
+                    bricks=[b.as_dict() for b in bricks], plan=self.plan.as_dict())
+        for s in self.plan.skipped:
+            self.decide("skip", s.reason, skip=s.as_dict())
+        self.index = 0
+        self.placed = []
+        if not self.plan.steps:
+            self.fire("nothing", "no brick can be moved")
+        else:
+            self._start_step("plan ready")
+
+    # -- executing -----------------------------------------------------------------------------
+    @property
+    def current(self) -> Step | None:
+        if self.plan is None or self.index >= len(self.plan.steps):
+            return None
+        return self.plan.steps[self.index]
+
+    def _start_step(self, reason: str) -> None:
+        s = self.current
+        trigger = {"move": "next_move", "grip": "next_grip", "release": "next_release"}[s.kind]
+        self.fire(trigger, reason or s.note, step=self.index, **s.as_dict())
+
+    def _begin(self, motion: Motion) -> None:
+        self.motion = motion
+        self.deadline = self.now + motion.expected_s + self.config.motion_margin_s
+
+    def enter_executing_move(self) -> None:
+        s = self.current
+        self._begin(self.arm.move_to(*s.target, mode=s.mode))
+
+    def enter_executing_grip(self) -> None:
+        self._begin(self.arm.gripper("close"))
+
+    def enter_executing_release(self) -> None:
+        self._begin(self.arm.gripper("open"))
+
+    def step_executing(self) -> None:
+        if not self.arm.is_done(self.motion):
+            if self.now > self.deadline:
+                self.fire("fault", f"timeout: {self.current.note} ({self.motion.kind}) did not "
+                                   f"finish by {self.deadline - self.motion.started:.1f} s")
+            return
+        s = self.current
+        if s.kind == "release":
+            self.placed.append(s.brick)
+            self.decide("placed", f"brick {s.brick} placed", brick=s.brick)
+        self.index += 1
+        if self.current is None:
+            self.fire("finished", f"{len(self.placed)} bricks placed", placed=self.placed)
+        elif self.pause_requested:
+            self.fire("pause", "semaphore red", next_step=self.index)
+        else:
+            self._start_step("")
+
+    # -- the end -------------------------------------------------------------------------------
+    def enter_done(self) -> None:
+        if self.config.home_when_done:
+            self.fire("home", "plan complete")
+
+    def enter_homing(self) -> None:
+        self._begin(self.arm.home())
+
+    def step_homing(self) -> None:
+        if self.arm.is_done(self.motion):
+            self.fire("homed", "at home")
+
+    def enter_fault(self) -> None:
+        last = self.log.events[-1] if self.log.events else None
+        reason = last.reason if last else ""
+        self.fault_reason = reason
+        self.arm.stop()
+        if last is not None and last.src == "homing":  # the recovery itself failed
+            self.fire("stop", f"recovery failed: {reason}")
+            return
+        alarms = self.arm.alarms()
+        if alarms:
+            self.arm.clear_alarms()
+            self.decide("recover", "alarm cleared", alarms=[str(a) for a in alarms])
+        self.fire("recover", f"recovering from: {reason}")
+
+    def handle_error(self, exc: Exception) -> None:
+        if self.state == "fault" or isinstance(exc, NotRespondingError):
+            self._pending_entry = None
+            self.fire("stop", f"{type(exc).__name__}: {exc}")
+            return
+        super().handle_error(exc)
+
+    def summary(self) -> dict[str, Any]:
+        """Bricks placed, skipped with reasons, and the current state."""
+        skipped = [s.as_dict() for s in (self.plan.skipped if self.plan else [])]
+        return {"state": self.state, "placed": len(self.placed), "skipped": skipped,
+                "fault": self.fault_reason}
+
+
+@dataclass
+class _Track:
+    id: int
+    center: tuple[float, float]
+
+
+def _median(obs: list[Located]) -> Located:
+    """One object from its observations: median position and yaw (yaw of the first kept for
+    wrap-around safety when the spread is large)."""
+    first = obs[0]
+    yaws = [o.yaw_deg for o in obs]
+    yaw = statistics.median(yaws) if max(yaws) - min(yaws) < 90 else first.yaw_deg
+    return Located(first.kind, statistics.median(o.x_mm for o in obs),
+                   statistics.median(o.y_mm for o in obs), first.z_mm, yaw,
+                   statistics.median(o.u for o in obs), statistics.median(o.v for o in obs),
+                   first.id, first.color)

@@ -1,0 +1,161 @@
+"""Pick-and-place planning: located bricks and drop tags in, a checked list of arm steps out.
+
+Pure: no I/O and no clock. Every Cartesian target of a brick's steps is checked with the arm's
+``check_target`` before the plan is accepted, so a brick the arm cannot reach (or whose drop tag
+is missing) is skipped with a reason instead of failing half-way. Units: mm and degrees, arm
+frame.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+
+from hal.errors import UnreachableError
+
+
+@dataclass(frozen=True)
+class PickConfig:
+    """How bricks are picked and placed.
+
+    ``drop_tags`` maps a brick colour to the id of its drop-off tag (the seed's red → 3,
+    black → 2, white → 1). Heights are relative to the table plane (``table_z_mm`` in the arm
+    frame): the gripper closes ``grip_depth_mm`` below a brick's top, travels ``approach_mm``
+    above it, and releases with the brick's bottom ``release_clearance_mm`` above the table.
+    ``gripper_yaw_offset_deg`` is the end-effector r that closes the jaws across a brick whose
+    long side lies along the arm's x axis.
+    """
+
+    drop_tags: dict[str, int] = field(
+        default_factory=lambda: {"red": 3, "black": 2, "white": 1})
+    table_z_mm: float = -60.0
+    brick_height_mm: float = 15.0
+    grip_depth_mm: float = 8.0
+    approach_mm: float = 40.0
+    release_clearance_mm: float = 2.0
+    gripper_yaw_offset_deg: float = 90.0
+    travel_mode: str = "jump"
+    descend_mode: str = "movl"
+
+
+@dataclass(frozen=True)
+class Step:
+    """One arm action: ``move`` (target x, y, z, r and mode), ``grip`` or ``release``."""
+
+    kind: str
+    target: tuple[float, ...] = ()
+    mode: str = "movj"
+    brick: int = -1
+    note: str = ""
+
+    def as_dict(self) -> dict:
+        return {"kind": self.kind, "target": [round(v, 3) for v in self.target],
+                "mode": self.mode, "brick": self.brick, "note": self.note}
+
+
+@dataclass(frozen=True)
+class Skip:
+    """A brick left where it is, and why."""
+
+    brick: int
+    color: str
+    x_mm: float
+    y_mm: float
+    reason: str
+
+    def as_dict(self) -> dict:
+        return {"brick": self.brick, "color": self.color, "x_mm": round(self.x_mm, 2),
+                "y_mm": round(self.y_mm, 2), "reason": self.reason}
+
+
+@dataclass
+class Plan:
+    """The steps for every brick that can be moved, and the bricks skipped with reasons."""
+
+    steps: list[Step] = field(default_factory=list)
+    skipped: list[Skip] = field(default_factory=list)
+    bricks: int = 0
+
+    def as_dict(self) -> dict:
+        return {"steps": [s.as_dict() for s in self.steps],
+                "skipped": [s.as_dict() for s in self.skipped], "bricks": self.bricks}
+
+
+def gripper_r(brick_yaw_deg: float, offset_deg: float, toward_deg: float = 0.0) -> float:
+    """End-effector r (deg) closing across a brick whose long side is at ``brick_yaw_deg``.
+    A brick is symmetric under 180°, so of the two the one nearest ``toward_deg`` is chosen —
+    the arm's radial direction to the brick (on a Magician r = J1 + J4, so this keeps J4
+    nearest 0: least wrist rotation)."""
+    r = brick_yaw_deg + offset_deg
+    return r + 180.0 * round((toward_deg - r) / 180.0)
+
+
+def plan_pick_and_place(bricks: Sequence, tags: dict[int, object], config: PickConfig,
+                        check: Callable[[float, float, float, float], object]) -> Plan:
+    """Plan every brick (objects with ``color``, ``x_mm``, ``y_mm``, ``yaw_deg``) onto the drop
+    tag of its colour (``tags``: id → object with ``x_mm``, ``y_mm``); ``check(x, y, z, r)``
+    raises ``UnreachableError`` for a target the arm cannot reach."""
+    plan = Plan(bricks=len(bricks))
+    c = config
+    top = c.table_z_mm + c.brick_height_mm
+    grip_z = top - c.grip_depth_mm
+    place_z = c.table_z_mm + c.release_clearance_mm + c.brick_height_mm - c.grip_depth_mm
+    up = top + c.approach_mm
+    for i, b in enumerate(bricks):
+        color = str(b.color)
+        tag_id = c.drop_tags.get(color)
+        if tag_id is None:
+            plan.skipped.append(Skip(i, color, b.x_mm, b.y_mm,
+                                     f"no drop tag is configured for colour {color!r}"))
+            continue
+        tag = tags.get(tag_id)
+        if tag is None:
+            plan.skipped.append(Skip(i, color, b.x_mm, b.y_mm,
+                                     f"drop tag {tag_id} for {color} is not visible"))
+            continue
+        bx, by, tx, ty = float(b.x_mm), float(b.y_mm), float(tag.x_mm), float(tag.y_mm)
+        r = gripper_r(float(b.yaw_deg), c.gripper_yaw_offset_deg,
+                      math.degrees(math.atan2(by, bx)))
+        steps = [
+            Step("move", (bx, by, up, r), c.travel_mode, i, "above brick"),
+            Step("move", (bx, by, grip_z, r), c.descend_mode, i, "down to brick"),
+            Step("grip", brick=i, note="close gripper"),
+            Step("move", (bx, by, up, r), c.descend_mode, i, "lift brick"),
+            Step("move", (tx, ty, up, r), c.travel_mode, i, f"above drop tag {tag_id}"),
+            Step("move", (tx, ty, place_z, r), c.descend_mode, i, "down to drop tag"),
+            Step("release", brick=i, note="open gripper"),
+            Step("move", (tx, ty, up, r), c.descend_mode, i, "retreat"),
+        ]
+        try:
+            for s in steps:
+                if s.kind == "move":
+                    check(*s.target)
+        except UnreachableError as exc:
+            plan.skipped.append(Skip(i, color, bx, by, f"unreachable: {exc}"))
+            continue
+        plan.steps.extend(steps)
+    return plan
+
+
+def cluster(points: Iterable, radius_mm: float) -> list[list]:
+    """Group observations (objects with ``x_mm``, ``y_mm`` and ``color``/``id``) of the same
+    object across frames: same colour (or id) and within ``radius_mm`` of a group's mean."""
+    groups: list[list] = []
+    for p in points:
+        key = getattr(p, "color", None) or getattr(p, "id", None)
+        best, best_d = None, radius_mm
+        for g in groups:
+            gk = getattr(g[0], "color", None) or getattr(g[0], "id", None)
+            if gk != key:
+                continue
+            mx = sum(q.x_mm for q in g) / len(g)
+            my = sum(q.y_mm for q in g) / len(g)
+            d = math.hypot(p.x_mm - mx, p.y_mm - my)
+            if d <= best_d:
+                best, best_d = g, d
+        if best is None:
+            groups.append([p])
+        else:
+            best.append(p)
+    return groups
