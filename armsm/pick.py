@@ -39,12 +39,14 @@ class PickMachineConfig:
     ``perceive_frames``: frames observed before planning; ``min_seen``: frames a brick or drop
     tag must be seen in to count; ``cluster_mm``: observations of one object across frames lie
     within this; ``motion_margin_s``: a motion may take its expected time plus this;
-    ``camera_timeout_s``: no frame for this long while perceiving is a fault.
+    ``camera_timeout_s``: no frame for this long while perceiving is a fault. The detector
+    runs at full resolution with ``quad_sigma`` 0.8: on a noisy image (sigma 2 grey levels) that
+    is about 8x faster than no blur, and edge refinement still uses the sharp image.
     """
 
     pick: PickConfig = field(default_factory=PickConfig)
     vision: VisionConfig = field(default_factory=lambda: VisionConfig(
-        detector=DetectorSettings(quad_decimate=1.0), roi_tracking=False))
+        detector=DetectorSettings(quad_decimate=1.0, quad_sigma=0.8), roi_tracking=False))
     bricks: BrickConfig = field(default_factory=default_config)
     perceive_frames: int = 5
     min_seen: int = 3

@@ -63,13 +63,15 @@ def _register() -> None:
     from cli.arm import arm
     from cli.calibrate import calibrate
     from cli.detect import detect
+    from cli.graph import graph
     from cli.locate import locate
+    from cli.pick import pick
     from cli.record import record
     from cli.sim import sim
     from cli.table import table
 
     calibrate.add_command(table)
-    for command in (arm, calibrate, detect, locate, record, sim):
+    for command in (arm, calibrate, detect, graph, locate, pick, record, sim):
         cli.add_command(command)
 
 

@@ -7,10 +7,14 @@
     dobot+serial://socket://127.0.0.1:7777      works after ``dobot+serial://``: socket://, spy://)
     dobot+udp://192.168.4.1:8899                Dobot Magician WiFi module (UDP)
     fake://?model=magician                      in-memory arm that records every command
+    dofbot+i2c:///dev/i2c-7?addr=0x15           Yahboom DOFBOT Pro on I2C (needs smbus2: [i2c])
+    dofbot+serial:///dev/ttyUSB0                Yahboom DOFBOT SE over serial (any pyserial URL)
 
     recorded://DIR?speed=max|recorded           replays a recording (colour, depth, truth)
     opencv://0?width=640&height=480             a camera through OpenCV's VideoCapture
-    sim://SCENE.yaml?frames=N                   renders a scene (tags, bricks) with ground truth
+    sim://SCENE.yaml?frames=N                   renders a scene (tags, bricks) with ground truth;
+                                                as an arm URI: the closed-loop simulator's arm,
+                                                and the camera URI then gives its world's camera
 """
 
 from __future__ import annotations
@@ -51,6 +55,16 @@ def _builtin_backends() -> None:
 
         return open_udp(uri)
 
+    def dofbot_i2c(uri: DeviceUri) -> Arm:
+        from hal.dofbot.driver import open_i2c
+
+        return open_i2c(uri)
+
+    def dofbot_serial(uri: DeviceUri) -> Arm:
+        from hal.dofbot.driver import open_serial as open_dofbot_serial
+
+        return open_dofbot_serial(uri)
+
     def fake(uri: DeviceUri) -> Arm:
         from hal.fake import open_fake
 
@@ -68,15 +82,28 @@ def _builtin_backends() -> None:
 
     def sim(uri: DeviceUri):
         from hal.simcam import open_sim
+        from hal.simworld import existing_world
 
-        return open_sim(uri)
+        world = existing_world(uri.target) if uri.target and not uri.options else None
+        return world.camera if world is not None else open_sim(uri)
+
+    def sim_arm(uri: DeviceUri) -> Arm:
+        from hal.simworld import open_world
+
+        uri.options_as({})
+        if not uri.target:
+            raise UriError(f"{uri.raw}: no scene file given (sim://scene.yaml)")
+        return open_world(uri.target).arm
 
     register_camera("recorded", recorded)
     register_camera("sim", sim)
     register_camera("opencv", opencv)
     register_arm("dobot+serial", dobot_serial)
     register_arm("dobot+udp", dobot_udp)
+    register_arm("dofbot+i2c", dofbot_i2c)
+    register_arm("dofbot+serial", dofbot_serial)
     register_arm("fake", fake)
+    register_arm("sim", sim_arm)
 
 
 _builtin_backends()

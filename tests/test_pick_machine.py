@@ -53,8 +53,8 @@ class Rig:
         raise AssertionError(f"still in {self.m.state} after {max_s} s")
 
     def commands(self):
-        return [(c.name, *[round(a, 1) if isinstance(a, float) else a for a in c.args])
-                for c in self.arm.commands if c.name not in ("pose", "alarms", "info")]
+        return [(c.name, *c.args) for c in self.arm.commands
+                if c.name not in ("pose", "alarms", "info")]
 
 
 def brick_sequence(bx, by, r, tx, ty):
@@ -70,10 +70,19 @@ def test_good_scene_exact_states_and_commands(table):
     rig.m.semaphore("green")
     rig.run(lambda m: m.state == "waiting")
     # bricks nearest the arm first: black (-> tag 2), red (-> 3), white (-> 1)
-    expected = (brick_sequence(170.2, -10.2, -10.0, 290.0, 0.0)
-                + brick_sequence(200.0, 59.4, -70.0, 270.1, -100.0)
-                + brick_sequence(220.0, -40.2, 55.0, 270.0, 100.0) + [("home",)])
-    assert rig.commands() == expected
+    # positions from the scene's truth (bricks at (170, -10), (200, 60), (220, -40); tags 2, 3
+    # and 1 at (290, 0), (270, -100), (270, 100)); located within 0.8 mm, r within 1 deg
+    expected = (brick_sequence(170, -10, -10, 290, 0) + brick_sequence(200, 60, -70, 270, -100)
+                + brick_sequence(220, -40, 55, 270, 100) + [("home",)])
+    got = rig.commands()
+    assert [c[0] for c in got] == [c[0] for c in expected]
+    for g, e in zip(got, expected):
+        if g[0] == "move_to":
+            assert g[5] == e[5]  # the mode
+            assert g[3] == pytest.approx(e[3], abs=1e-6)  # heights come from the config
+            assert abs(g[1] - e[1]) < 0.8 and abs(g[2] - e[2]) < 0.8 and abs(g[4] - e[4]) < 1.0
+        else:
+            assert g == e
     states = rig.m.log.states()
     assert states[:4] == ["waiting", "perceiving", "planning", "executing_move"]
     assert states[-3:] == ["done", "homing", "waiting"]
@@ -118,7 +127,8 @@ def test_red_mid_plan_finishes_the_motion_then_pauses(table):
     assert rig.m.state == "paused" and len(rig.commands()) == n
     rig.m.semaphore("green")
     assert rig.m.state == "executing_move"  # resumed with the next step: the lift
-    assert rig.commands()[-1][:4] == ("move_to", 170.2, -10.2, -5.0)
+    name, x, y, z = rig.commands()[-1][:4]
+    assert name == "move_to" and abs(x - 170) < 0.8 and abs(y + 10) < 0.8 and z == -5.0
     rig.run(lambda m: m.state == "waiting")
     assert rig.m.summary()["placed"] == 3
 

@@ -1,0 +1,126 @@
+"""State-machine figures: per-frame overhead, and pick-and-place on random simulated tables.
+
+    python benchmarks/bench_machines.py [--scenes 100]
+
+(1) Machine overhead per frame: ``PickAndPlace.step`` while executing (no vision in that
+state; the fake arm answers in memory), beside the cost of a perceiving step (tag + brick vision
+at 640x480, decimate 1). (3) On random simulated tables (the bundled seed layout, one red, one
+white and one black brick at random places and yaws): the share of bricks that end within 3 mm
+of their drop tag's centre, and the cycle time per brick (virtual seconds from the first motion
+to the last release, divided by the bricks placed) compared with a fixed-sleep sequence like the
+seed's, whose sleeps must cover the slowest motion of each kind seen in all the scenes.
+Prints measured figures only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import statistics
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np  # noqa: E402
+
+from armsm.pick import PickAndPlace  # noqa: E402
+from cli.pick import BUNDLED_SCENE, _auto_table  # noqa: E402
+from hal.simworld import world_from_file  # noqa: E402
+from vision.render import Brick  # noqa: E402
+
+DROP = {"red": 3, "black": 2, "white": 1}
+
+
+def random_world(seed: int):
+    world = world_from_file(BUNDLED_SCENE, seed=seed)
+    rng = np.random.default_rng(seed)
+    bricks: list[Brick] = []
+    for color in ("red", "white", "black"):
+        while True:
+            x, y = rng.uniform(165, 245), rng.uniform(-70, 70)
+            if all(math.hypot(x - b.x_mm, y - b.y_mm) > 45 for b in bricks):
+                break
+        bricks.append(Brick(color, float(x), float(y), float(rng.uniform(0, 180))))
+    world.scene.bricks[:] = bricks
+    return world
+
+
+def run(world, timer: dict | None = None):
+    table = _auto_table(world, world.camera.read())
+    m = PickAndPlace(world.arm, table, clock=world.clock)
+    durations: dict[str, list[float]] = {"move": [], "grip": [], "release": []}
+    entered = {}
+
+    def on_transition(ev):
+        if ev.src.startswith("executing_") and ev.src in entered:
+            durations[ev.src.split("_")[1]].append(ev.t - entered.pop(ev.src))
+        if ev.dst.startswith("executing_"):
+            entered[ev.dst] = ev.t
+
+    m.on_transition(on_transition)
+    m.semaphore("green")
+    first = None
+    while m.steps < 20000:
+        frame = world.camera.read()
+        if timer is not None and m.state == "perceiving":
+            _ = frame.image  # render outside the timed step: time the vision, not the renderer
+        t0 = time.perf_counter()
+        m.step(frame)
+        dt = time.perf_counter() - t0
+        if timer is not None:
+            timer.setdefault(m.state.split("_")[0], []).append(dt)
+        if m.is_in("executing") and first is None:
+            first = world.clock.now()
+        if m.steps > 5 and m.state in ("waiting", "stopped"):
+            break
+    tags = {t.id: t for t in world.scene.tags}
+    errors = [math.hypot(b.x_mm - tags[DROP[b.color]].x_mm, b.y_mm - tags[DROP[b.color]].y_mm)
+              for b in world.scene.bricks]
+    release_t = [e.t for e in m.log.events if e.kind == "decision" and e.trigger == "placed"]
+    cycle = (release_t[-1] - first) / len(release_t) if release_t and first else math.nan
+    return errors, cycle, durations, len(m.placed)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenes", type=int, default=100)
+    args = ap.parse_args()
+
+    timer: dict[str, list[float]] = {}
+    run(world_from_file(BUNDLED_SCENE), timer)
+    print("(1) per-frame cost of PickAndPlace.step (median over the frames of one run):")
+    for state in ("executing", "perceiving", "waiting"):
+        if state in timer:
+            print(f"  {state:11s} {statistics.median(timer[state]) * 1e3:8.3f} ms "
+                  f"({len(timer[state])} frames)")
+
+    all_errors, cycles, placed = [], [], 0
+    worst = {"move": 0.0, "grip": 0.0, "release": 0.0}
+    steps_per_brick = {"move": 6, "grip": 1, "release": 1}
+    t0 = time.perf_counter()
+    for seed in range(args.scenes):
+        errors, cycle, durations, n = run(random_world(seed))
+        all_errors += errors
+        placed += n
+        if not math.isnan(cycle):
+            cycles.append(cycle)
+        for k, v in durations.items():
+            worst[k] = max([worst[k], *v])
+    within = sum(e <= 3.0 for e in all_errors)
+    fixed = sum(worst[k] * n for k, n in steps_per_brick.items())
+    print(f"(3) {args.scenes} random tables, {len(all_errors)} bricks "
+          f"({time.perf_counter() - t0:.0f} s wall):")
+    print(f"  placed within 3 mm of their tag: {within}/{len(all_errors)} "
+          f"= {100 * within / len(all_errors):.1f} %  (placed at all: {placed})")
+    print(f"  placement error: mean {np.mean(all_errors):.2f} mm, max {np.max(all_errors):.2f} mm")
+    print(f"  cycle time per brick: median {statistics.median(cycles):.2f} s, "
+          f"max {max(cycles):.2f} s (event-driven)")
+    print(f"  fixed-sleep sequence (sleeps = slowest motion of each kind seen: move "
+          f"{worst['move']:.2f} s, grip {worst['grip']:.2f} s, release {worst['release']:.2f} s):"
+          f" {fixed:.2f} s per brick")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,144 @@
+"""``armsm pick``: run the pick-and-place machine on an arm and a camera — by default on the
+closed-loop simulator with the bundled table scene (no hardware)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import click
+
+BUNDLED_SCENE = Path(__file__).resolve().parents[1] / "armsm" / "scenes" / "table.yaml"
+
+
+def _auto_table(world, frame):
+    """Calibrate the simulator's table from its first frame: the scene's tags are the layout
+    and the simulated camera's intrinsics are known (a user would run ``calibrate table``)."""
+    import numpy as np
+
+    from calib.files import CameraModel
+    from calib.table import Layout, LayoutTag, calibrate_table
+    from vision.detect import DetectorSettings, TagDetector
+
+    scene, cm = world.scene, world.camera_model
+    layout = Layout({t.id: LayoutTag(t.id, t.x_mm, t.y_mm, t.yaw_deg, t.size_mm)
+                     for t in scene.tags}, table_z_mm=scene.table_z_mm)
+    dets = TagDetector(DetectorSettings(quad_decimate=1.0)).detect(frame.image)
+    camera = CameraModel(cm.K, np.asarray(cm.dist, float), cm.width, cm.height)
+    return calibrate_table(dets, layout, frame.size, camera=camera)
+
+
+def _annotate(frame, machine):
+    from vision.bricks import detect_bricks, tag_exclusions
+    from vision.detect import DetectorSettings, TagDetector
+    from vision.overlay import draw_bricks, draw_tags, draw_text
+
+    dets = TagDetector(DetectorSettings(quad_decimate=1.0)).detect(frame.image)
+    img = draw_tags(frame.image, dets)
+    img = draw_bricks(img, detect_bricks(frame.image, machine.config.bricks,
+                                         tag_exclusions(dets)))
+    return draw_text(img, [f"t={machine.now:7.2f} s  {machine.state}",
+                           f"placed {len(machine.placed)}"])
+
+
+@click.command()
+@click.option("--hal", "hal_uri", default=None, metavar="URI",
+              help="Arm URI (default: the simulator's arm).")
+@click.option("--camera", "camera_uri", default=None, metavar="URI",
+              help="Camera URI (default: the simulator's overhead camera).")
+@click.option("--table", "table_path", default=None, metavar="FILE",
+              help="Table calibration (armsm calibrate table); the simulator makes its own.")
+@click.option("--scene", "scene_path", default=None, metavar="FILE",
+              help="Scene for the simulator (default: the bundled seed table).")
+@click.option("--go", is_flag=True, help="Turn the semaphore green at once.")
+@click.option("--config", "config_path", default=None, metavar="FILE",
+              help="Pick-and-place configuration YAML.")
+@click.option("--log", "log_path", default=None, type=click.Path(dir_okay=False),
+              help="Write the event log as JSON lines.")
+@click.option("--save-frames", "frames_dir", default=None, type=click.Path(file_okay=False),
+              help="Save annotated frames (perception and every transition) here.")
+@click.option("--max-time", type=float, default=600.0, show_default=True, metavar="S",
+              help="Give up after this long (clock time: virtual on the simulator).")
+def pick(hal_uri: str | None, camera_uri: str | None, table_path: str | None,
+         scene_path: str | None, go: bool, config_path: str | None, log_path: str | None,
+         frames_dir: str | None, max_time: float) -> None:
+    """Carry each brick to the drop-off tag of its colour once the semaphore is green."""
+    import cv2
+
+    import hal
+    from armsm.config import load_pick_config
+    from armsm.core import EventLog
+    from armsm.pick import PickAndPlace
+    from calib.table import load_table
+    from hal.simworld import world_from_file
+
+    if (hal_uri is None) != (camera_uri is None):
+        raise click.UsageError("give both --hal and --camera, or neither (simulator)")
+    config = load_pick_config(config_path) if config_path else None
+    world = None
+    if hal_uri is None:
+        world = world_from_file(scene_path or BUNDLED_SCENE)
+        arm, camera = world.arm, world.camera
+    else:
+        if table_path is None:
+            raise click.UsageError("--table is required with a real arm and camera")
+        arm, camera = hal.open_arm(hal_uri), hal.open_camera(camera_uri)
+    out = Path(frames_dir) if frames_dir else None
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+    sink = open(log_path, "w") if log_path else None  # noqa: SIM115 - closed below
+    try:
+        first = camera.read()
+        if first is None:
+            raise hal.HalError("the camera gave no frame")
+        table = load_table(table_path) if table_path else _auto_table(world, first)
+        machine = PickAndPlace(arm, table, config, clock=arm.clock, log=EventLog(sink))
+
+        def status(ev):
+            click.echo(f"{ev.t:8.2f} s  {ev.src} -> {ev.dst}  ({ev.trigger}"
+                       f"{': ' + ev.reason if ev.reason else ''})", err=True)
+
+        machine.on_transition(status)
+        machine.on_decision(lambda ev: ev.trigger == "skip" and click.echo(
+            f"{ev.t:8.2f} s  skipped a brick: {ev.reason}", err=True))
+        if go:
+            machine.semaphore("green")
+        elif world is not None:
+            click.echo("waiting for the semaphore (use --go to start)", err=True)
+        start, frame, saved, cycle = arm.clock.now(), first, 0, False
+        while arm.clock.now() - start < max_time:
+            before = machine.state
+            machine.step(frame)
+            if out is not None and frame is not None and (
+                    machine.state != before or machine.state == "perceiving"):
+                cv2.imwrite(str(out / f"{saved:05d}.png"), _annotate(frame, machine))
+                saved += 1
+            cycle = cycle or machine.state not in ("waiting",)
+            if machine.state == "stopped" or (cycle and machine.state == "waiting"):
+                break
+            frame = camera.read()
+        summary = machine.summary()
+        summary["time_s"] = round(arm.clock.now() - start, 2)
+        if world is not None:
+            summary["bricks_on_their_tags"] = _scored(world, machine)
+        click.echo(json.dumps(summary))
+        if machine.state == "stopped":
+            raise click.exceptions.Exit(5)
+    finally:
+        if sink is not None:
+            sink.close()
+        camera.close()
+        arm.close()
+
+
+def _scored(world, machine) -> int:
+    """Bricks whose centre ended within 3 mm of their colour's drop tag (simulator truth)."""
+    import math
+
+    tags = {t.id: t for t in world.scene.tags}
+    n = 0
+    for b in world.scene.bricks:
+        tag = tags.get(machine.pick.drop_tags.get(b.color, -1))
+        if tag is not None and math.hypot(b.x_mm - tag.x_mm, b.y_mm - tag.y_mm) <= 3.0:
+            n += 1
+    return n
