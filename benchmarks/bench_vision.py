@@ -72,10 +72,11 @@ def compare(frames: list[tuple], reps: int) -> dict:
     detector = TagDetector(DetectorSettings())
     names = ("raw", "off", "crop", "mask")
     secs: dict[str, list[float]] = {k: [] for k in names}
-    stats = {k: {"lost": 0, "extra": 0, "dc": 0.0, "dk": 0.0, "roi": 0} for k in ("crop", "mask")}
+    overhead: list[float] = []  # step (ROI off) minus its grey conversion + detection, s
+    stats = {k: {"lost": 0, "extra": 0, "dc": 0.0, "dk": 0.0, "roi": 0} for k in ("mask", "crop")}
     found = 0
     for rep in range(reps):
-        steps = {"off": VisionStep(VisionConfig(roi_tracking=False)),
+        steps = {"off": VisionStep(VisionConfig(roi_tracking=False), timer=time.perf_counter),
                  "crop": VisionStep(VisionConfig(roi_method="crop")),
                  "mask": VisionStep(VisionConfig(roi_method="mask"))}
         for i, (img, t, depth) in enumerate(frames):
@@ -84,6 +85,8 @@ def compare(frames: list[tuple], reps: int) -> dict:
                 t0 = time.perf_counter()
                 out[k] = detector.detect(img) if k == "raw" else steps[k].step(img, t, depth)
                 secs[k].append(time.perf_counter() - t0)
+                if k == "off":
+                    overhead.append(secs[k][-1] - out[k].diagnostics.detect_s)
             if rep:
                 continue
             want = {d.id: d for d in out["raw"]}
@@ -99,7 +102,7 @@ def compare(frames: list[tuple], reps: int) -> dict:
                     st["dc"] = max(st["dc"], float(np.abs(np.subtract(a.center, b.center)).max()))
                     st["dk"] = max(st["dk"], float(np.abs(a.corners_array()
                                                           - b.corners_array()).max()))
-    return {"secs": secs, "stats": stats, "found": found, "n": len(frames)}
+    return {"secs": secs, "stats": stats, "found": found, "n": len(frames), "overhead": overhead}
 
 
 def jitter(frames: list[tuple], warm: int) -> tuple[list[float], float]:
@@ -133,28 +136,31 @@ def main() -> None:
     settings = DetectorSettings()
     print(f"640x480, noise {args.noise:g} grey levels, {args.frames} frames per sequence, "
           f"{args.reps} timed passes; detector {settings}")
-    print(f"VisionConfig defaults: full_frame_every={VisionConfig().full_frame_every}, "
-          f"roi_margin_px={VisionConfig().roi_margin_px:g}, "
-          f"roi_margin_sigma={VisionConfig().roi_margin_sigma:g}")
+    cfg = VisionConfig()
+    print(f"VisionConfig defaults: full_frame_every={cfg.full_frame_every}, "
+          f"roi_margin_px={cfg.roi_margin_px:g}, roi_margin_sigma={cfg.roi_margin_sigma:g}, "
+          f"roi_method={cfg.roi_method}; tracker {cfg.tracker}")
     t0 = time.perf_counter()
     seqs = {n: render_frames(lambda t, n=n: tracking_scene(n, t), args.frames, args.noise, n)
             for n in (1, 2, 3)}
     still = render_frames(static_scene, 2 * args.frames, args.noise, 9)
     print(f"rendered in {time.perf_counter() - t0:.1f} s\n")
 
-    print("per-frame cost, ms: median (mean); ratio = mean / mean of the raw full-frame detector")
-    print(f"{'sequence':9s} {'raw detect':>15s} {'ROI off':>15s} {'ratio':>5s} "
-          f"{'ROI crop':>15s} {'ratio':>5s} {'ROI mask':>15s} {'ratio':>5s}")
+    print("per-frame cost, ms: median (mean); ratio = mean / mean of the raw full-frame detector;")
+    print("non-det = median ms of the ROI-off step outside grey conversion + detection")
+    print(f"{'sequence':9s} {'raw detect':>15s} {'ROI off':>15s} {'ratio':>5s} {'non-det':>7s} "
+          f"{'ROI mask':>15s} {'ratio':>5s} {'ROI crop':>15s} {'ratio':>5s}")
     results = []
     for name, frames in [(f"{n} moving", seqs[n]) for n in (1, 2, 3)] + [("4 static", still)]:
         c = compare(frames, args.reps)
         results.append((name, c))
         med = {k: statistics.median(v) * 1e3 for k, v in c["secs"].items()}
         mean = {k: statistics.fmean(v) * 1e3 for k, v in c["secs"].items()}
-        cells = [f"{med[k]:6.2f} ({mean[k]:6.2f})" for k in ("raw", "off", "crop", "mask")]
-        ratios = [mean[k] / mean["raw"] for k in ("off", "crop", "mask")]
-        print(f"{name:9s} {cells[0]:>15s} {cells[1]:>15s} {ratios[0]:5.3f} {cells[2]:>15s} "
-              f"{ratios[1]:5.3f} {cells[3]:>15s} {ratios[2]:5.3f}")
+        cells = [f"{med[k]:6.2f} ({mean[k]:6.2f})" for k in ("raw", "off", "mask", "crop")]
+        ratios = [mean[k] / mean["raw"] for k in ("off", "mask", "crop")]
+        extra_ms = statistics.median(c["overhead"]) * 1e3
+        print(f"{name:9s} {cells[0]:>15s} {cells[1]:>15s} {ratios[0]:5.3f} {extra_ms:7.2f} "
+              f"{cells[2]:>15s} {ratios[1]:5.3f} {cells[3]:>15s} {ratios[2]:5.3f}")
     print("\nROI steps vs the raw full-frame detector on the same frames (first pass)")
     print(f"{'sequence':9s} {'full dets':>9s} {'method':>6s} {'ROI frames':>10s} {'lost':>5s} "
           f"{'extra':>5s} {'max |dc| px':>11s} {'max |dcorner| px':>16s}")

@@ -1,5 +1,7 @@
 """``armsm arm --hal URI ...``: drive an arm directly (info, pose, home, move, joints, grip,
-suction, alarms, stop). Every motion waits for completion unless ``--no-wait``."""
+suction, buzzer, torque, alarms, stop). Every motion waits for completion unless ``--no-wait``.
+Commands for a capability an arm lacks (a DOFBOT's suction cup, a Magician's buzzer) end with one
+error line."""
 
 from __future__ import annotations
 
@@ -9,6 +11,7 @@ import click
 
 import hal
 from hal.arm import GRIP_ACTIONS, MOVE_MODES, Arm, Motion
+from hal.errors import NotSupportedError
 
 
 class _ArmContext:
@@ -49,7 +52,8 @@ wait_option = click.option("--wait/--no-wait", default=True, show_default=True,
 
 @click.group()
 @click.option("--hal", "uri", default="fake://", show_default=True, metavar="URI",
-              help="Arm URI: dobot+serial:///dev/ttyUSB0, dobot+udp://192.168.4.1:8899, fake://")
+              help="Arm URI: dobot+serial:///dev/ttyUSB0, dobot+udp://192.168.4.1:8899, "
+                   "dofbot+i2c:///dev/i2c-7, dofbot+serial:///dev/ttyUSB0, fake://")
 @click.option("--json", "as_json", is_flag=True, help="Machine-readable output (one JSON object).")
 @click.option("--timeout", type=float, default=None, metavar="S",
               help="Motion timeout in seconds (default: twice the expected time + 5 s).")
@@ -96,7 +100,7 @@ def home(c: _ArmContext, wait: bool) -> None:
 @wait_option
 @pass_ctx
 def move(c: _ArmContext, x: float, y: float, z: float, r: float, mode: str, wait: bool) -> None:
-    """Move the tool to X Y Z (mm) with rotation R (deg, default 0)."""
+    """Move the tool to X Y Z (mm) with rotation R (deg, default 0; DOFBOT: wrist roll)."""
     c.finish(c.arm.move_to(x, y, z, r, mode=mode), wait)
 
 
@@ -105,7 +109,7 @@ def move(c: _ArmContext, x: float, y: float, z: float, r: float, mode: str, wait
 @wait_option
 @pass_ctx
 def joints(c: _ArmContext, angles: tuple[float, ...], wait: bool) -> None:
-    """Move to joint ANGLES (deg): J1 J2 J3 J4."""
+    """Move to joint ANGLES (deg): J1 J2 J3 J4 (Magician), S1..S5 [S6] servo angles (DOFBOT)."""
     c.finish(c.arm.move_joints(angles), wait)
 
 
@@ -125,6 +129,28 @@ def grip(c: _ArmContext, action: str, wait: bool) -> None:
 def suction(c: _ArmContext, state: str, wait: bool) -> None:
     """Switch the suction cup on or off."""
     c.finish(c.arm.suction(state == "on"), wait)
+
+
+@arm.command(context_settings={"ignore_unknown_options": True})
+@click.argument("seconds", type=float)
+@pass_ctx
+def buzzer(c: _ArmContext, seconds: float) -> None:
+    """Sound the buzzer for SECONDS (0 switches it off); arms with a buzzer only."""
+    c.arm.buzzer(seconds)
+    c.emit({"buzzer_s": seconds}, f"buzzer: {seconds:g} s" if seconds > 0 else "buzzer: off")
+
+
+@arm.command()
+@click.argument("state", type=click.Choice(["on", "off"]))
+@pass_ctx
+def torque(c: _ArmContext, state: str) -> None:
+    """Switch the servos' holding torque on or off (off: move the arm by hand)."""
+    a = c.arm
+    switch = getattr(a, "torque", None)
+    if "torque" not in a.capabilities or not callable(switch):
+        raise NotSupportedError(f"{a.model} has no torque switch")
+    switch(state == "on")
+    c.emit({"torque": state == "on"}, f"torque: {state}")
 
 
 @arm.command()

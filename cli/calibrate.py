@@ -12,11 +12,10 @@ import sys
 from pathlib import Path
 
 import click
-import cv2
-import numpy as np
 
 from calib.files import save_camera
 from calib.intrinsics import calibrate_camera
+from cli.detect import read_gray
 
 
 @click.group("calibrate")
@@ -35,18 +34,6 @@ def parse_board(text: str) -> tuple[int, int]:
 
 def _board_option(ctx: click.Context, param: click.Parameter, value: str) -> tuple[int, int]:
     return parse_board(value)
-
-
-def read_image_gray(path: str) -> np.ndarray:
-    """Decode an image file to 8-bit grey; ``ValueError`` naming the file when it cannot."""
-    try:
-        data = Path(path).read_bytes()
-    except OSError as exc:
-        raise ValueError(f"cannot read image {path}: {exc.strerror or exc}") from None
-    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_GRAYSCALE) if data else None
-    if image is None:
-        raise ValueError(f"cannot read image {path}: not an image format OpenCV can decode")
-    return image
 
 
 @calibrate.command("camera")
@@ -75,7 +62,7 @@ def camera(images: tuple[str, ...], board: tuple[int, int], square_mm: float, ou
         raise ValueError(f"output {output} is a directory")
     if not out.resolve().parent.is_dir():
         raise ValueError(f"output directory {out.parent} does not exist")
-    loaded = [(path, read_image_gray(path)) for path in images]
+    loaded = [(path, read_gray(path)) for path in images]
 
     with click.progressbar(length=len(loaded), label="finding chessboards",
                            file=sys.stderr) as bar:

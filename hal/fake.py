@@ -25,7 +25,7 @@ from hal.arm import GRIP_ACTIONS, MOVE_MODES, Alarm, Arm, ArmInfo, Motion, Pose,
 from hal.clock import Clock, ManualClock, SystemClock
 from hal.dobot.kinematics import LIMIT_PRESETS, SPEC_SHEET_LIMITS, MagicianKinematics
 from hal.dobot.protocol import alarm
-from hal.errors import AlarmError, ArmError, NotRespondingError, UnreachableError
+from hal.errors import AlarmError, ArmError, NotRespondingError
 from hal.uri import DeviceUri, parse_bool
 
 
@@ -220,11 +220,7 @@ class FakeArm(Arm):
                              self._duration(self._planned(), joints, mode))
 
     def move_joints(self, joints: Sequence[float]) -> Motion:
-        joints = tuple(float(j) for j in joints)
-        if len(joints) != 4:
-            raise UnreachableError(f"the Magician has 4 joints, got {len(joints)}", limit="joints")
-        check_finite(joints, ("J1", "J2", "J3", "J4"))
-        self.kin.limits.check(joints)
+        joints = self.kin.limits.check(joints)  # 4 finite values inside the limits
         self._refuse_if_alarm()
         self._record("move_joints", *joints)
         return self._enqueue("joints", joints, joints, self._duration(self._planned(), joints,

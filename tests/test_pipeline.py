@@ -215,7 +215,8 @@ W2, H2, F2, HEIGHT2 = 640, 480, 600.0, 360.0  # also 1.67 px/mm
 
 def _roi_scene_at(t):
     """Three tags at 640 x 480: A at 100 px/s along +u, B diagonally at 75 px/s, C at 100 px/s
-    along -u that turns back at t = 1 s (its prediction is then wrong for a few frames)."""
+    along -u that turns back at t = 1 s (its prediction is then wrong for a few frames, and the
+    tracker gates its detections out until it relocates the track)."""
     yc = 60 - 60 * (t if t < 1 else 2 - t)
     return Scene(tags=[Tag(1, 90, 100 - 60 * t, 10, 30),
                        Tag(2, -80 + 20 * t, -100 + 40 * t, 35, 25), Tag(3, 0, yc, -20, 30)])
@@ -226,20 +227,42 @@ def roi_vs_full():
     cam = PinholeCamera(F2, F2, (W2 - 1) / 2, (H2 - 1) / 2, W2, H2).with_pose(
         *overhead_pose((0, 0, 0), HEIGHT2))
     frames = render_sequence(_roi_scene_at, 60, noise=1.5, seed=6, camera=cam)
-    frames = frames[:40] + frames[43:]  # 3 dropped frames: one dt of 0.133 s
+    frames = frames[:45] + frames[48:]  # 3 dropped frames: one dt of 0.133 s
     full = run(frames, VisionConfig(roi_tracking=False))
-    roi = run(frames, VisionConfig(roi_tracking=True))
-    mask = run(frames, VisionConfig(roi_tracking=True, roi_method="mask"))
-    return frames, full, roi, mask
+    crop = run(frames, VisionConfig(roi_method="crop"))
+    mask = run(frames, VisionConfig(roi_method="mask"))  # the default
+    return frames, full, crop, mask
 
 
-def test_roi_mode_finds_exactly_what_full_frame_finds(roi_vs_full):
+def test_roi_mask_method_is_bit_identical_to_full_frame(roi_vs_full):
+    """The default method: the same detections, float for float, hence the same tracks."""
+    _, full, _, mask = roi_vs_full
+    for a, b in zip(full, mask, strict=True):
+        assert a.detections == b.detections  # every field
+        assert [(t.tag_id, t.serial, t.center) for t in a.tracks] == [
+            (t.tag_id, t.serial, t.center) for t in b.tracks]
+    assert all(len(r.detections) == 3 for r in full)  # every tag found in every frame
+    # ... and the windows really were used, covering a small part of the image
+    roi_frames = [r for r in mask if not r.diagnostics.full_frame]
+    assert len(roi_frames) >= 0.8 * len(mask)
+    assert np.mean([r.diagnostics.searched_fraction for r in roi_frames]) < 0.3
+    assert all(r.diagnostics.reason == "roi_off" for r in full)
+    # tag 3's turn: the tracker gated out its detections (then relocated the track), the next
+    # frames searched windows around its prediction and its latest detection, and found it
+    gated = [i for i, r in enumerate(mask) if r.track(3) and r.track(3).missed
+             and any(d.id == 3 for d in r.detections)]
+    assert gated
+    for i in gated:
+        nxt = mask[i + 1]
+        assert not nxt.diagnostics.full_frame and any(d.id == 3 for d in nxt.detections)
+
+
+def test_roi_crop_method_same_ids_centres_within_005_px(roi_vs_full):
     """Same ids in every frame, centres and corners within 0.05 px, hence the same tracks.
 
     Measured here <= 5e-5 px (float32 rounding in the C library on crop-relative coordinates).
     On other tags a crop can make the library pick other edge points: corners ~0.15 px, centres
-    ~0.05 px off (seen in benchmarks/bench_vision.py on an axis-aligned tag); roi_method="mask"
-    is exact, see the next test."""
+    ~0.05 px off (seen in benchmarks/bench_vision.py on an axis-aligned static tag)."""
     frames, full, roi, _ = roi_vs_full
     worst = 0.0
     for i, (a, b) in enumerate(zip(full, roi, strict=True)):
@@ -251,29 +274,16 @@ def test_roi_mode_finds_exactly_what_full_frame_finds(roi_vs_full):
         for ta, tb in zip(a.tracks, b.tracks, strict=True):
             assert np.abs(np.subtract(ta.center, tb.center)).max() < 0.05
     assert worst < 0.05, worst
-    assert all(len(r.detections) == 3 for r in full)  # every tag found in every frame
-    # ... and the windows really were used, covering a small part of the image
-    roi_frames = [r for r in roi if not r.diagnostics.full_frame]
-    assert len(roi_frames) >= 0.7 * len(roi)
-    assert np.mean([r.diagnostics.searched_fraction for r in roi_frames]) < 0.3
-    assert all(r.diagnostics.reason == "roi_off" for r in full)
-
-
-def test_roi_mask_method_is_bit_identical_to_full_frame(roi_vs_full):
-    _, full, _, mask = roi_vs_full
-    for a, b in zip(full, mask, strict=True):
-        assert a.detections == b.detections  # every field, float for float
-        assert [(t.tag_id, t.serial, t.center) for t in a.tracks] == [
-            (t.tag_id, t.serial, t.center) for t in b.tracks]
-    assert sum(not r.diagnostics.full_frame for r in mask) >= 0.7 * len(mask)
+    assert sum(not r.diagnostics.full_frame for r in roi) >= 0.8 * len(roi)
 
 
 def test_roi_windows_hold_the_tags_with_margin(roi_vs_full):
     """Every detected tag lies >= 8 * quad_decimate px inside a searched window (whole image
-    edges excepted), the condition for the crop to reproduce the full-frame result."""
-    _, _, roi, _ = roi_vs_full
+    edges excepted), the condition for the detector to see the same pixels around it as in the
+    full frame. Both methods search the same windows (up to the crop's tiny centre changes)."""
+    _, _, crop, mask = roi_vs_full
     need = 8 * DetectorSettings().quad_decimate
-    for r in roi:
+    for r in crop + mask:
         for d in r.detections:
             c = d.corners_array()
             lo, hi = c.min(axis=0), c.max(axis=0)
@@ -285,6 +295,10 @@ def test_roi_windows_hold_the_tags_with_margin(roi_vs_full):
             assert y0 == 0 or lo[1] - y0 >= need
             assert x1 == W2 or x1 - hi[0] >= need
             assert y1 == H2 or y1 - hi[1] >= need
+    # after the 3 dropped frames (dt = 0.133 s instead of 0.033 s) the windows are wider
+    before, after = mask[44].diagnostics, mask[45].diagnostics
+    assert before.reason == after.reason == "roi"
+    assert after.searched_fraction > before.searched_fraction * 1.2
 
 
 def test_merge_windows():
@@ -368,6 +382,8 @@ def test_bad_input_raises_clear_value_errors(depth_frames):
     ({"roi_max_area_fraction": 0.0}, "roi_max_area_fraction"),
     ({"roi_method": "pad"}, "roi_method"),
     ({"camera": (300, 300, 160, 120)}, "both"),
+    ({"camera": (300, 300, 160), "tag_size_mm": 20.0}, "fx, fy, cx, cy"),
+    ({"camera": (300, 300, 160, 120), "tag_size_mm": -1.0}, "tag_size_mm"),
 ])
 def test_bad_config_raises(kwargs, match):
     with pytest.raises(ValueError, match=match):

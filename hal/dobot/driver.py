@@ -43,7 +43,6 @@ from hal.errors import (
     CommandUncertainError,
     NotRespondingError,
     ProtocolError,
-    UnreachableError,
     UriError,
 )
 from hal.uri import DeviceUri, parse_bool
@@ -297,11 +296,7 @@ class DobotArm(Arm):
                                                    float(z), float(r)), joints, (x, y, z, r), mode)
 
     def move_joints(self, joints: Sequence[float]) -> Motion:
-        joints = tuple(float(j) for j in joints)
-        if len(joints) != 4:
-            raise UnreachableError(f"the Magician has 4 joints, got {len(joints)}", limit="joints")
-        check_finite(joints, ("J1", "J2", "J3", "J4"))
-        self.kin.limits.check(joints)
+        joints = self.kin.limits.check(joints)  # 4 finite values inside the limits
         self._check_alarms()
         return self._motion("joints", "SetPTPCmd", (int(p.PtpMode.MOVJ_ANGLE), *joints), joints,
                             joints, "movj")

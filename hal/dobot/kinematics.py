@@ -79,8 +79,9 @@ class JointLimits:
         start = self.j3_coupling_start
         return self.j3[0] + (j2 - start if start is not None and j2 > start else 0.0)
 
-    def check(self, joints: Sequence[float]) -> None:
-        """Raise UnreachableError unless ``joints`` (J1..J4, degrees) lie inside the limits.
+    def check(self, joints: Sequence[float]) -> tuple[float, float, float, float]:
+        """Raise UnreachableError unless ``joints`` (J1..J4, degrees) lie inside the limits;
+        return them as floats.
 
         ``limit`` on the error names the broken bound (``"J2 max 90.0 deg"``), ``"finite"`` for
         NaN/inf and ``"input"`` for a count other than 4. Joints are checked in order J1..J4.
@@ -95,6 +96,7 @@ class JointLimits:
                 _refuse(i, v, lo, "min", "below its minimum", note)
             if v > hi + _EPS_DEG:
                 _refuse(i, v, hi, "max", "above its maximum", "")
+        return j
 
 
 def _refuse(i: int, v: float, bound: float, word: str, side: str, note: str) -> None:
