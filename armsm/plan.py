@@ -117,15 +117,19 @@ def plan_pick_and_place(bricks: Sequence, tags: dict[int, object], config: PickC
         bx, by, tx, ty = float(b.x_mm), float(b.y_mm), float(tag.x_mm), float(tag.y_mm)
         r = gripper_r(float(b.yaw_deg), c.gripper_yaw_offset_deg,
                       math.degrees(math.atan2(by, bx)))
+        # on the way the wrist may turn by 180 deg (the brick looks the same) to stay nearest
+        # the radial direction over the drop tag: least wrist rotation, inside J4's range
+        rp = gripper_r(r - c.gripper_yaw_offset_deg, c.gripper_yaw_offset_deg,
+                       math.degrees(math.atan2(ty, tx)))
         steps = [
             Step("move", (bx, by, up, r), c.travel_mode, i, "above brick"),
             Step("move", (bx, by, grip_z, r), c.descend_mode, i, "down to brick"),
             Step("grip", brick=i, note="close gripper"),
             Step("move", (bx, by, up, r), c.descend_mode, i, "lift brick"),
-            Step("move", (tx, ty, up, r), c.travel_mode, i, f"above drop tag {tag_id}"),
-            Step("move", (tx, ty, place_z, r), c.descend_mode, i, "down to drop tag"),
+            Step("move", (tx, ty, up, rp), c.travel_mode, i, f"above drop tag {tag_id}"),
+            Step("move", (tx, ty, place_z, rp), c.descend_mode, i, "down to drop tag"),
             Step("release", brick=i, note="open gripper"),
-            Step("move", (tx, ty, up, r), c.descend_mode, i, "retreat"),
+            Step("move", (tx, ty, up, rp), c.descend_mode, i, "retreat"),
         ]
         try:
             for s in steps:

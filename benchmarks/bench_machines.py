@@ -5,10 +5,11 @@
 (1) Machine overhead per frame: ``PickAndPlace.step`` while executing (no vision in that
 state; the fake arm answers in memory), beside the cost of a perceiving step (tag + brick vision
 at 640x480, decimate 1). (3) On random simulated tables (the bundled seed layout, one red, one
-white and one black brick at random places and yaws): the share of bricks that end within 3 mm
-of their drop tag's centre, and the cycle time per brick (virtual seconds from the first motion
-to the last release, divided by the bricks placed) compared with a fixed-sleep sequence like the
-seed's, whose sleeps must cover the slowest motion of each kind seen in all the scenes.
+white and one black brick at random places and yaws, not touching each other or the tags): the
+share of bricks that end within 3 mm of their drop tag's centre, and the cycle time per brick
+(virtual seconds from the first motion to the last release, divided by the bricks placed)
+compared with a fixed-sleep sequence like the seed's, whose sleeps must cover the slowest motion
+of each kind seen in all the scenes.
 Prints measured figures only.
 """
 
@@ -40,7 +41,9 @@ def random_world(seed: int):
     for color in ("red", "white", "black"):
         while True:
             x, y = rng.uniform(165, 245), rng.uniform(-70, 70)
-            if all(math.hypot(x - b.x_mm, y - b.y_mm) > 45 for b in bricks):
+            clear_of_bricks = all(math.hypot(x - b.x_mm, y - b.y_mm) > 45 for b in bricks)
+            clear_of_tags = all(math.hypot(x - t.x_mm, y - t.y_mm) > 55 for t in world.scene.tags)
+            if clear_of_bricks and clear_of_tags:  # bricks do not lie on (or touch) the tags
                 break
         bricks.append(Brick(color, float(x), float(y), float(rng.uniform(0, 180))))
     world.scene.bricks[:] = bricks

@@ -1,0 +1,81 @@
+"""Pick-and-place planning: step lists, reach checks, wrist angles."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import pytest
+
+from armsm.plan import PickConfig, cluster, gripper_r, plan_pick_and_place
+from hal.dobot.kinematics import SPEC_SHEET_LIMITS, MagicianKinematics
+
+KIN = MagicianKinematics(tool_mm=(59.7, 0, 0), limits=SPEC_SHEET_LIMITS)
+
+
+@dataclass
+class Obj:
+    x_mm: float
+    y_mm: float
+    yaw_deg: float = 0.0
+    color: str = "red"
+    id: int | None = None
+
+
+TAGS = {1: Obj(270, 100), 2: Obj(290, 0), 3: Obj(270, -100)}
+
+
+def test_gripper_r_is_symmetric_and_nearest_the_radial_direction():
+    assert abs(gripper_r(0, 90, 0)) == pytest.approx(90)  # a tie: either side of the radius
+    assert gripper_r(10, 90, 0) == pytest.approx(-80)
+    assert gripper_r(10, 90, 60) == pytest.approx(100)
+    for yaw in range(-180, 181, 15):
+        for toward in (-60, 0, 45):
+            r = gripper_r(yaw, 90, toward)
+            assert abs(r - toward) <= 90 + 1e-9
+            assert ((r - yaw - 90) % 180) == pytest.approx(0, abs=1e-9) or \
+                ((r - yaw - 90) % 180) == pytest.approx(180, abs=1e-9)
+
+
+def test_a_plan_has_eight_steps_per_brick_in_order():
+    plan = plan_pick_and_place([Obj(200, 0, 30)], TAGS, PickConfig(), KIN.inverse)
+    assert [s.kind for s in plan.steps] == ["move", "move", "grip", "move", "move", "move",
+                                             "release", "move"]
+    assert [s.mode for s in plan.steps if s.kind == "move"] == ["jump", "movl", "movl", "jump",
+                                                                 "movl", "movl"]
+    c = PickConfig()
+    assert plan.steps[1].target[2] == c.table_z_mm + c.brick_height_mm - c.grip_depth_mm
+    assert plan.steps[4].target[:2] == (270.0, -100.0)  # red -> tag 3
+
+
+def test_the_wrist_turns_half_a_turn_when_the_drop_tag_needs_it():
+    """Picked near -y and dropped at +y: keeping the pick's r would break J4's +-90 limit."""
+    brick = Obj(170, -56, 178, color="white")
+    plan = plan_pick_and_place([brick], TAGS, PickConfig(), KIN.inverse)
+    assert not plan.skipped, plan.skipped
+    r_pick, r_place = plan.steps[0].target[3], plan.steps[4].target[3]
+    assert (r_place - r_pick) % 180 == pytest.approx(0, abs=1e-9)
+    for s in plan.steps:
+        if s.kind == "move":
+            KIN.inverse(*s.target)  # every target inside the limits
+
+
+def test_skips_name_their_reason():
+    far = Obj(340, 160, 0, color="red")
+    plan = plan_pick_and_place([far, Obj(200, 0, 0, color="green"), Obj(200, 50, 0, "black")],
+                               {1: TAGS[1], 3: TAGS[3]}, PickConfig(), KIN.inverse)
+    reasons = {s.color: s.reason for s in plan.skipped}
+    assert reasons["red"].startswith("unreachable: ")
+    assert reasons["green"] == "no drop tag is configured for colour 'green'"
+    assert reasons["black"] == "drop tag 2 for black is not visible"
+    assert plan.steps == [] and plan.bricks == 3
+
+
+def test_cluster_groups_the_same_object_across_frames():
+    obs = [Obj(200 + dx, 10, color="red") for dx in (0, 1, -1)] + \
+          [Obj(200, 10, color="white"), Obj(260, 10, color="red")]
+    groups = cluster(obs, 12.0)
+    sizes = sorted(len(g) for g in groups)
+    assert sizes == [1, 1, 3]
+    assert all(len({o.color for o in g}) == 1 for g in groups)
+    assert math.isclose(sum(o.x_mm for o in max(groups, key=len)) / 3, 200)
