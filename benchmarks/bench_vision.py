@@ -122,6 +122,8 @@ def jitter(frames: list[tuple], warm: int) -> tuple[list[float], float]:
     per_tag, var_ratios = [], []
     for k in sorted(raw):
         r, f = np.array(raw[k]), np.array(fil[k])
+        if r.std(axis=0).max() < 1e-9:  # no image noise: nothing to smooth
+            return [], float("nan")
         per_tag.append(math.sqrt(r.var(axis=0).sum() / f.var(axis=0).sum()))
         var_ratios.extend(f.var(axis=0) / r.var(axis=0))
     return per_tag, 1.0 / math.sqrt(float(np.mean(var_ratios)))
@@ -169,6 +171,9 @@ def main() -> None:
             print(f"{name:9s} {c['found']:9d} {k:>6s} {st['roi']:4d}/{c['n']:<5d} "
                   f"{st['lost']:5d} {st['extra']:5d} {st['dc']:11.1e} {st['dk']:16.1e}")
     per_tag, pooled = jitter(still, warm=int(FPS))
+    if not per_tag:
+        print("\nstatic-tag centre jitter: none (no image noise)")
+        return
     print(f"\nstatic-tag centre jitter, raw/filtered std over {len(still) - int(FPS)} frames "
           f"after 1 s: per tag {', '.join(f'{r:.2f}' for r in per_tag)}; pooled {pooled:.2f}")
 

@@ -99,7 +99,7 @@ def test_static_tag_filtered_jitter_at_least_3x_lower(still_scene):
 
     The raw jitter here is only ~0.003-0.01 px (noise 2 grey levels on a 33 px tag); the filter's
     smoothing does not depend on its size (the gain depends on q / R only). Measured here 4.3
-    (other seeds 3.3 to 4.4: the std of a slowly wandering filtered centre over 5 s is itself
+    (seeds 0-7: 3.4 to 4.3; the std of a slowly wandering filtered centre over 5 s is itself
     noisy); steady-state theory for white noise 3.4.
     """
     frames, results = still_scene
@@ -377,7 +377,7 @@ def test_bad_input_raises_clear_value_errors(depth_frames):
 
 @pytest.mark.parametrize("kwargs, match", [
     ({"full_frame_every": 0}, "full_frame_every"),
-    ({"roi_margin_px": 10.0}, "roi_margin_px"),
+    ({"roi_margin_px": -1.0}, "roi_margin_px"),
     ({"roi_margin_sigma": -1.0}, "roi_margin_sigma"),
     ({"roi_max_area_fraction": 0.0}, "roi_max_area_fraction"),
     ({"roi_method": "pad"}, "roi_method"),
@@ -388,6 +388,13 @@ def test_bad_input_raises_clear_value_errors(depth_frames):
 def test_bad_config_raises(kwargs, match):
     with pytest.raises(ValueError, match=match):
         VisionConfig(**kwargs)
+
+
+def test_fixed_margin_is_at_least_8_times_decimate():
+    assert VisionConfig().roi_fixed_margin_px == 24.0
+    assert VisionConfig(roi_margin_px=0.0).roi_fixed_margin_px == 16.0
+    cfg = VisionConfig(detector=DetectorSettings(quad_decimate=4.0))
+    assert cfg.roi_fixed_margin_px == 32.0
 
 
 def test_poses_and_timer():

@@ -14,31 +14,36 @@ ROI tracking. While tracks are held, tags are searched only in a window around e
 (tentative ones included) at its position predicted to this frame's timestamp. The window is a
 square of half-width::
 
-    r + roi_margin_px + roi_margin_sigma * sigma_pos + |v| * dt
+    r + max(roi_margin_px, 8 * quad_decimate) + roi_margin_sigma * sigma_pos + |v| * dt
 
 ``r``: circumradius of the tag's last detected corners about its centre (px; holds any rotation);
 ``sigma_pos``: sqrt of the largest eigenvalue of the predicted 2x2 position covariance (px);
 ``|v| * dt``: the distance the track moves this frame (px), so a tag that stops or turns is still
-covered. Overlapping windows are merged, all are clipped to the image. ``roi_margin_px`` must be at
-least 8 * quad_decimate: the detector's decimation and threshold tiles then see the same pixels
-around the tag as in the full frame. Two ways to search the windows (``roi_method``):
+covered. Overlapping windows are merged, all are clipped to the image. ``roi_margin_px`` is
+raised to at least 8 * quad_decimate: the detector's decimation and threshold tiles then see the
+same pixels around the tag as in the full frame. Two ways to search the windows (``roi_method``):
 
-* ``"crop"`` (default): one detector call per window on a crop that starts on the detector's grid
-  (``TagDetector.detect(roi=...)``). Cheapest. The same tags are found as in the full frame, but
-  the C library's float32 quad fitting on crop-relative coordinates rounds differently, which now
-  and then picks other edge points: corners then move by up to ~0.15 px, centres by ~0.05 px
-  (measured on rendered tags; most agree to 1e-4 px).
-* ``"mask"``: one call on a full-size image that is black outside the windows. Same pixel
-  coordinates and image size as the full frame, so the results are bit-identical to it; costs at
-  least the detector's pass over a blank image (~0.8 ms at 640 x 480 here), so it only pays on
-  frames where full detection is expensive (noise, texture).
+* ``"mask"`` (default): one detector call on a full-size image that is black outside the
+  windows. Same pixel coordinates and image size as the full frame, so every detection is
+  bit-identical to the full-frame one; costs at least the detector's pass over a blank image
+  (~0.8 ms at 640 x 480 here), so it pays only where full detection is expensive (noise,
+  texture: 640 x 480 rendered frames took 13 ms with image noise of 1.5 grey levels, 1.1-1.5 ms
+  with 1; see benchmarks/bench_vision.py).
+* ``"crop"``: one call per window on a crop that starts on the detector's grid
+  (``TagDetector.detect(roi=...)``); cheaper on clean images. The same tags are found, but the C
+  library's float32 quad fitting on crop-relative coordinates rounds differently and now and then
+  picks other edge points: corners then move by up to ~0.15 px, centres by ~0.05 px (measured on
+  rendered tags; most agree to 1e-4 px), a small jump every full-frame pass.
 
-A full-frame pass is made
-instead when ROI tracking is off, no track is held, a track ended in the previous step, a live
-track missed its previous frame (it may be outside its window), ``full_frame_every`` frames have
-passed since the last full pass (this is how tags that newly enter the view are found: up to
-``full_frame_every - 1`` frames late), or the merged windows cover more than
-``roi_max_area_fraction`` of the image (a full pass is about as cheap).
+A track whose latest misses were all detections gated out by the tracker (the tag moved other
+than predicted) also gets a window around its latest detected centre. A full-frame pass is made
+instead when ROI tracking is off, no track is held, a track ended in the previous step (other
+than by relocation, which starts a new track at the detection at once), a live track's id went
+undetected in a frame of its current miss streak (it may be outside its window),
+``full_frame_every`` frames have passed since the last full pass (this is how tags that newly
+enter the view, or come back after their track ended, are found: up to ``full_frame_every - 1``
+frames late), or the merged windows cover more than ``roi_max_area_fraction`` of the image (a
+full pass is about as cheap then).
 """
 
 from __future__ import annotations
@@ -52,7 +57,7 @@ import cv2
 import numpy as np
 
 from vision.depth import DepthReading, depth_at
-from vision.detect import DetectorSettings, TagDetection, TagDetector
+from vision.detect import DetectorSettings, TagDetection, TagDetector, _camera_tuple
 from vision.tracks import TagTrack, TagTracker, TrackerConfig
 
 Window = tuple[int, int, int, int]
@@ -78,11 +83,13 @@ class VisionConfig:
     """Configuration of :class:`VisionStep` (see the module doc for the ROI rules).
 
     ``full_frame_every``: a full-frame pass at least every this many frames (1 = always);
-    ``roi_margin_px``: fixed window margin beyond the tag's circumradius, px (>= 8 * quad_decimate);
-    ``roi_margin_sigma``: extra margin in std of the predicted position; ``roi_method``: "crop" or
-    "mask" (see the module doc); ``roi_max_area_fraction``:
-    above this share of the image covered by windows, search the full frame; ``camera``
-    (fx, fy, cx, cy px) and ``tag_size_mm`` (black-square edge): give both for detection poses.
+    ``roi_margin_px``: fixed window margin beyond the tag's circumradius, px (raised to
+    8 * quad_decimate if smaller, see ``roi_fixed_margin_px``);
+    ``roi_margin_sigma``: extra margin in std of the predicted position; ``roi_method``: "mask" or
+    "crop" (see the module doc); ``roi_max_area_fraction``: above this share of the image covered
+    by windows, search the full frame; ``camera`` (fx, fy, cx, cy px, pixel-centre principal
+    point; stored as that tuple) and ``tag_size_mm`` (black-square edge, mm): give both for
+    detection poses; ``depth``: how depth is read under each track.
     """
 
     detector: DetectorSettings = field(default_factory=DetectorSettings)
@@ -91,31 +98,38 @@ class VisionConfig:
     full_frame_every: int = 10
     roi_margin_px: float = 24.0
     roi_margin_sigma: float = 4.0
-    roi_method: str = "crop"
+    roi_method: str = "mask"
     roi_max_area_fraction: float = 0.5
     camera: Any = None
     tag_size_mm: float | None = None
     depth: DepthOptions = field(default_factory=DepthOptions)
 
+    @property
+    def roi_fixed_margin_px(self) -> float:
+        """The fixed window margin used: ``roi_margin_px``, at least 8 * quad_decimate px."""
+        return max(float(self.roi_margin_px), 8.0 * self.detector.quad_decimate)
+
     def __post_init__(self) -> None:
         if int(self.full_frame_every) != self.full_frame_every or self.full_frame_every < 1:
             raise ValueError(f"full_frame_every must be an integer >= 1, "
                              f"got {self.full_frame_every!r}")
-        need = 8.0 * self.detector.quad_decimate
-        if not (math.isfinite(self.roi_margin_px) and self.roi_margin_px >= need):
-            raise ValueError(f"roi_margin_px must be >= 8 * quad_decimate = {need:g} px (closer "
-                             f"to a window edge the detector may miss or move a tag), "
-                             f"got {self.roi_margin_px!r}")
+        if not (math.isfinite(self.roi_margin_px) and self.roi_margin_px >= 0):
+            raise ValueError(f"roi_margin_px must be finite and >= 0, got {self.roi_margin_px!r}")
         if not (math.isfinite(self.roi_margin_sigma) and self.roi_margin_sigma >= 0):
             raise ValueError(f"roi_margin_sigma must be finite and >= 0, "
                              f"got {self.roi_margin_sigma!r}")
-        if self.roi_method not in ("crop", "mask"):
-            raise ValueError(f"roi_method must be 'crop' or 'mask', got {self.roi_method!r}")
+        if self.roi_method not in ("mask", "crop"):
+            raise ValueError(f"roi_method must be 'mask' or 'crop', got {self.roi_method!r}")
         if not 0.0 < self.roi_max_area_fraction <= 1.0:
             raise ValueError(f"roi_max_area_fraction must be in (0, 1], "
                              f"got {self.roi_max_area_fraction!r}")
         if (self.camera is None) != (self.tag_size_mm is None):
             raise ValueError("give both camera and tag_size_mm for poses, or neither")
+        if self.camera is not None:  # checked here rather than on the first frame
+            object.__setattr__(self, "camera", _camera_tuple(self.camera))
+            size = float(self.tag_size_mm)
+            if not (math.isfinite(size) and size > 0):
+                raise ValueError(f"tag_size_mm must be > 0, got {self.tag_size_mm!r}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -165,9 +179,10 @@ class TrackedTag:
 class VisionDiagnostics:
     """How a frame was searched. ``frame``: step index (0-based); ``full_frame``: whole image
     searched; ``reason``: why ("roi" for window search; for full passes "roi_off", "no_tracks",
-    "track_lost", "track_missed", "periodic", "roi_area"); ``rois``: the windows searched (the
-    whole image on a full pass); ``searched_fraction``: their area over the image's;
-    ``detect_s``: seconds spent on grey conversion and detection (None without a ``timer``)."""
+    "track_lost", "track_missed", "periodic", "roi_area", see the module doc); ``rois``: the
+    windows searched, (x0, y0, x1, y1) px half-open (the whole image on a full pass);
+    ``searched_fraction``: their area over the image's; ``detect_s``: seconds spent on grey
+    conversion and detection (None without a ``timer``)."""
 
     frame: int
     full_frame: bool
@@ -275,7 +290,8 @@ class VisionStep:
     def reset(self) -> None:
         """Forget all tracks and timing state."""
         self._tracker = TagTracker(self.config.tracker)
-        self._radius: dict[Any, float] = {}
+        self._radius: dict[Any, float] = {}  # tag id -> circumradius of its last detection, px
+        self._last_det: dict[Any, tuple[float, float]] = {}  # tag id -> its last detected centre
         self._frame = 0
         self._since_full = 0
         self._lost_last = False
@@ -306,11 +322,13 @@ class VisionStep:
         confirmed = self._tracker.update(detections, t)
         lost = self._tracker.lost
         for det in detections:
-            c = det.corners_array() - np.asarray(det.center)
-            self._radius[det.id] = float(np.hypot(c[:, 0], c[:, 1]).max())
+            cu, cv = det.center
+            self._radius[det.id] = max(math.hypot(u - cu, v - cv) for u, v in det.corners)
+            self._last_det[det.id] = det.center
         for tr in lost:
             if self._tracker.get(tr.tag_id) is None:
                 self._radius.pop(tr.tag_id, None)
+                self._last_det.pop(tr.tag_id, None)
 
         tracks = tuple(TrackedTag.of(tr, None if depth is None else self._depth(depth, tr))
                        for tr in confirmed)
@@ -320,7 +338,8 @@ class VisionStep:
         diag = VisionDiagnostics(self._frame, full, reason, rois, area / float(w * h), detect_s)
         self._frame += 1
         self._since_full = 0 if full else self._since_full + 1
-        self._lost_last = bool(lost)
+        # a relocated track is replaced at once by a new one at its detection: nothing to find
+        self._lost_last = any(tr.end_reason != "relocated" for tr in lost)
         return VisionResult(t, tuple(detections), tracks,
                             tuple(TrackedTag.of(tr) for tr in lost), diag)
 
@@ -334,7 +353,10 @@ class VisionStep:
             return True, "no_tracks", []
         if self._lost_last:
             return True, "track_lost", []
-        if any(tr.missed for tr in live):
+        # a track whose misses were all gated-out detections is still seen: search around its
+        # latest detection too; one with no detection at all may be anywhere: full pass
+        if any(tr.missed and (tr.rejections < tr.missed or tr.tag_id not in self._last_det)
+               for tr in live):
             return True, "track_missed", []
         if self._since_full + 1 >= cfg.full_frame_every:
             return True, "periodic", []
@@ -342,13 +364,15 @@ class VisionStep:
         boxes = []
         for tr in live:
             x, p = tr.predict(t)
-            half = (self._radius.get(tr.tag_id, 0.0) + cfg.roi_margin_px
+            half = (self._radius.get(tr.tag_id, 0.0) + cfg.roi_fixed_margin_px
                     + cfg.roi_margin_sigma * _largest_sigma(p[:2, :2])
                     + math.hypot(x[2], x[3]) * (t - tr.last_time))
-            x0, y0 = max(math.floor(x[0] - half), 0), max(math.floor(x[1] - half), 0)
-            x1, y1 = min(math.ceil(x[0] + half) + 1, w), min(math.ceil(x[1] + half) + 1, h)
-            if x1 > x0 and y1 > y0:
-                boxes.append((x0, y0, x1, y1))
+            centres = [(x[0], x[1])] + ([self._last_det[tr.tag_id]] if tr.missed else [])
+            for u, v in centres:
+                x0, y0 = max(math.floor(u - half), 0), max(math.floor(v - half), 0)
+                x1, y1 = min(math.ceil(u + half) + 1, w), min(math.ceil(v + half) + 1, h)
+                if x1 > x0 and y1 > y0:
+                    boxes.append((x0, y0, x1, y1))
         windows = merge_windows(boxes)
         area = sum((x1 - x0) * (y1 - y0) for x0, y0, x1, y1 in windows)
         if area > cfg.roi_max_area_fraction * w * h:
