@@ -117,7 +117,7 @@ class DetectorSettings:
     def _roi_alignment(self) -> int:
         """Pixel grid a crop must start on to see the same decimation and threshold tiles."""
         if self.quad_decimate == 1.5:
-            return 6  # 3 x 3 blocks -> 2 x 2, then 4 x 4 tiles
+            return 24  # 3 x 3 blocks -> 2 x 2 and 4 x 4 tiles; 6 px was measured not to suffice
         return _TILE * max(1, int(self.quad_decimate))
 
 
