@@ -21,11 +21,9 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
-import yaml
-
 from armsm.pick import PickMachineConfig
 from armsm.plan import PickConfig
-from calib.files import CalibrationFileError
+from calib.files import CalibrationFileError, read_yaml
 
 CONFIG_VERSION = 1
 
@@ -69,10 +67,4 @@ def pick_config_from_dict(doc: dict, where: str = "config") -> PickMachineConfig
 
 def load_pick_config(path: str | Path) -> PickMachineConfig:
     """Read a pick-and-place configuration file."""
-    try:
-        doc = yaml.safe_load(Path(path).read_text())
-    except OSError as exc:
-        raise CalibrationFileError(f"{path}: cannot read ({exc.strerror or exc})") from None
-    except yaml.YAMLError as exc:
-        raise CalibrationFileError(f"{path}: not valid YAML ({exc})") from None
-    return pick_config_from_dict(doc or {}, str(path))
+    return pick_config_from_dict(read_yaml(path) or {}, str(path))

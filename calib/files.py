@@ -83,16 +83,20 @@ def _matrix(doc: dict, key: str, rows: int | None, cols: int | None, path: str) 
     return data
 
 
+def read_yaml(path: str | os.PathLike) -> object:
+    """The YAML document in ``path`` (safe loader); ``CalibrationFileError`` naming the file
+    when it cannot be read or parsed."""
+    try:
+        return yaml.safe_load(Path(path).read_text())
+    except OSError as exc:
+        raise CalibrationFileError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    except yaml.YAMLError as exc:
+        raise CalibrationFileError(f"{path}: not valid YAML ({exc})") from None
+
+
 def load_camera(path: str | os.PathLike) -> CameraModel:
     """Read a camera file; ``CalibrationFileError`` names what is wrong."""
-    p = str(path)
-    try:
-        doc = yaml.safe_load(Path(path).read_text())
-    except OSError as exc:
-        raise CalibrationFileError(f"{p}: cannot read ({exc.strerror or exc})") from None
-    except yaml.YAMLError as exc:
-        raise CalibrationFileError(f"{p}: not valid YAML ({exc})") from None
-    return camera_from_dict(doc, p)
+    return camera_from_dict(read_yaml(path), str(path))
 
 
 def camera_from_dict(doc: object, p: str = "camera") -> CameraModel:

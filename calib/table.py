@@ -37,13 +37,13 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import yaml
 
 from calib.files import (
     CalibrationFileError,
     CameraModel,
     camera_from_dict,
     camera_to_dict,
+    read_yaml,
     write_yaml_atomic,
 )
 from vision.render import Tag as _RenderTag
@@ -135,13 +135,7 @@ def load_layout(path: str | Path) -> Layout:
     (``calib/layouts/seed.yaml``: the seed system's table)."""
     if not Path(path).exists() and (BUILTIN_LAYOUTS / f"{path}.yaml").is_file():
         path = BUILTIN_LAYOUTS / f"{path}.yaml"
-    try:
-        doc = yaml.safe_load(Path(path).read_text())
-    except OSError as exc:
-        raise CalibrationFileError(f"{path}: cannot read ({exc.strerror or exc})") from None
-    except yaml.YAMLError as exc:
-        raise CalibrationFileError(f"{path}: not valid YAML ({exc})") from None
-    return layout_from_dict(doc, str(path))
+    return layout_from_dict(read_yaml(path), str(path))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -464,12 +458,7 @@ def _mat(doc: dict, key: str, shape: tuple[int, ...], path: str) -> np.ndarray:
 def load_table(path: str | Path) -> TableCalibration:
     """Read and validate a table calibration file."""
     p = str(path)
-    try:
-        doc = yaml.safe_load(Path(path).read_text())
-    except OSError as exc:
-        raise CalibrationFileError(f"{p}: cannot read ({exc.strerror or exc})") from None
-    except yaml.YAMLError as exc:
-        raise CalibrationFileError(f"{p}: not valid YAML ({exc})") from None
+    doc = read_yaml(path)
     if not isinstance(doc, dict) or "armsm_table_version" not in doc:
         raise CalibrationFileError(f"{p}: not an armsm table calibration file")
     if doc["armsm_table_version"] != TABLE_FILE_VERSION:
