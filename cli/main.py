@@ -69,9 +69,10 @@ def _register() -> None:
     from cli.record import record
     from cli.sim import sim
     from cli.table import table
+    from cli.track import track
 
     calibrate.add_command(table)
-    for command in (arm, calibrate, detect, graph, locate, pick, record, sim):
+    for command in (arm, calibrate, detect, graph, locate, pick, record, sim, track):
         cli.add_command(command)
 
 

@@ -279,8 +279,16 @@ def open_fake(uri: DeviceUri) -> FakeArm:
                            "realtime": parse_bool, "model": str, "limits": str})
     if opts.get("limits", "spec") not in LIMIT_PRESETS:
         raise ArmError(f"{uri.raw}: limits must be one of {', '.join(LIMIT_PRESETS)}")
+    if opts.get("model") == "dofbot" and uri.target in ("", "dofbot"):
+        from hal.dofbot.fake import open_fake_dofbot
+
+        try:
+            return open_fake_dofbot(opts, SystemClock() if opts.get("realtime") else ManualClock())
+        except ValueError as exc:
+            raise ArmError(f"{uri.raw}: {exc}") from None
     if opts.get("model", "magician") != "magician" or uri.target not in ("", "magician"):
-        raise ArmError(f"{uri.raw}: the fake arm models only the Dobot Magician (model=magician)")
+        raise ArmError(f"{uri.raw}: the fake arm models the Dobot Magician (model=magician) "
+                       "and the DOFBOT (model=dofbot)")
     kw = {}
     if "speed" in opts:
         kw["joint_speed_dps"] = opts["speed"]

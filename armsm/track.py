@@ -1,0 +1,627 @@
+"""Track and grasp (seed 000): a DOFBOT Pro with a depth camera on its wrist follows an AprilTag
+until the tag's centre sits at the image centre; once the tag has been still (in the arm frame,
+not just in the image), its depth is valid and it is within reach, the buzzer sounds and the arm
+grasps it, places it, and returns to the recognition posture.
+
+    idle ─start─▶ returning ─ready─▶ searching ─found─▶ tracking ─centred─▶ settling ─still─▶
+                     ▲  └─rest─▶ idle     ▲  ◀──lost── (tracking, settling, validating)   │
+                     │                    │          tracking ◀─moved─ settling/validating │
+                     │                    │          tracking ◀─refuse─ validating ◀───────┘
+                     │                                                   │ grasp (buzzer)
+                     └─placed─ placing {carry ─release─▶ release ─retreat─▶ retreat} ◀─carry─┐
+                                          grasping {orient ─approach─▶ approach ─grip─▶ close
+                                                    ─lift─▶ lift} ─────────────────────────────┘
+    fault (any state): halt, clear alarms, ``recover`` to returning (then idle); a fault while
+    returning, or an arm that stops answering: stopped.
+
+Visual servo: every frame while searching/tracking/settling/validating the frame goes through
+``VisionStep`` (detect, Kalman-track, depth under the track); the lowest-id confirmed track is
+followed (and kept while it lives). Two PIDs (``armsm.servo``) on the *track's* centre error
+drive servo 1 (x) and servos 2-4 coupled (y), anchored at the posture where tracking began.
+
+The grasp decision is not a frame count. ``centred``: the track is confirmed, stationary in the
+image (``TagTrack.is_stationary``) and within ``centre_tol_px``. In ``settling`` the machine
+keeps servoing and locates the tag in the arm frame every frame (pixel + depth -> camera point ->
+arm frame with FK of the commanded joints and the hand-eye transform); after ``settle_s`` it
+fits the tag's arm-frame velocity and requires it below ``still_mm_s``, and the image error must
+have stayed within tolerance the whole time (a tag the arm follows perfectly is still in the
+image: only the arm-frame check sees it move). ``validating`` re-checks centring and image
+stationarity on the next frame, then depth (valid), the distance gate
+(``distance_mm``, exclusive; else "too far or too close"), the wrist angle from the corners, and
+IK; any refusal goes back to tracking with its reason and holds off for ``retry_s`` unless the
+tag moves by ``retry_move_mm``. Tag lost in tracking/settling/validating: searching (during
+grasping/placing the motion goes on). Units: mm, degrees, seconds, pixels; the arm frame is the
+DOFBOT's (+y front).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import numpy as np
+
+from armsm.core import EventLog, MachineBase
+from armsm.servo import JointMapping, Pid, PidGains, pixel_error, wrist_from_corners
+from hal.arm import Arm, Motion
+from hal.clock import Clock
+from hal.dofbot.kinematics import DofbotKinematics, hand_eye_matrix
+from hal.dofbot.preset import DOFBOT_PRO_TRACK, DofbotTrackPreset
+from hal.errors import AlarmError, NotRespondingError, UnreachableError
+from vision.detect import DetectorSettings
+from vision.pipeline import VisionConfig, VisionStep
+from vision.tracks import TrackerConfig
+
+
+@dataclass
+class TrackConfig:
+    """Everything the track-and-grasp machine needs besides the arm; ``from_preset`` fills it
+    with the seed's numbers (``hal.dofbot.preset``).
+
+    Centring: ``image_centre_px`` target (u, v), ``centre_tol_px`` (S: 2). Settling:
+    ``settle_s`` (the tag and the arm still this long), ``still_mm_s`` (arm-frame speed limit),
+    ``min_depth_frames`` (frames with valid depth needed to judge it). Servo: ``pid_x``,
+    ``pid_y``, ``mapping``, ``min_step_deg`` (smaller changes are not sent). Grasp: intrinsics
+    ``camera`` (fx, fy, cx, cy px), hand-eye ``hand_eye_rx_deg``/``hand_eye_t_mm``,
+    ``offset_mm`` added to the arm-frame point, z correction ``(hypot(x, y) - z_ref_radius_mm) *
+    z_gain``, ``grasp_below_top_mm`` (the grasp point below the tag's face), ``distance_mm``
+    gate, ``servo4_cap``, ``wrist`` ("seed": servo 5 from the corners, S; "fixed": ``servo5``).
+    Postures are six servo angles. ``tag_lost_s``: no track this long -> searching;
+    ``camera_timeout_s``: no frame this long while looking -> fault; ``motion_margin_s``: a
+    motion may take its expected time plus this; ``require_stationary``: also require the
+    track to be stationary in the image (off only to compare with the seed's counting rule)."""
+
+    image_centre_px: tuple[float, float] = (320.0, 240.0)
+    centre_tol_px: float = 2.0
+    settle_s: float = 0.3
+    still_mm_s: float = 1.0
+    min_depth_frames: int = 3
+    pid_x: PidGains = field(default_factory=lambda: PidGains.per_frame(
+        0.25, 0.1, 0.05, 30.0, deadband_px=1.0))
+    pid_y: PidGains = field(default_factory=lambda: PidGains.per_frame(
+        0.25, 0.1, 0.05, 30.0, deadband_px=1.0))
+    mapping: JointMapping = field(default_factory=JointMapping)
+    min_step_deg: float = 0.05
+    camera: tuple[float, float, float, float] = (477.574, 477.557, 319.382, 238.641)
+    hand_eye_rx_deg: float = -90.0
+    hand_eye_t_mm: tuple[float, float, float] = (0.0, -90.0, 50.0)
+    offset_mm: tuple[float, float, float] = (-11.0, -3.9, -41.4)
+    z_ref_radius_mm: float = 181.0
+    z_gain: float = 0.2
+    grasp_below_top_mm: float = 0.0
+    distance_mm: tuple[float, float] = (180.0, 300.0)
+    servo4_cap: float = 90.0
+    servo5: float = 90.0
+    wrist: str = "seed"
+    wrist_rule: dict = field(default_factory=lambda: {
+        "fold_deg": 45.0, "gain": 2.0, "wrap_above_deg": 135.0, "wrap_by_deg": 90.0})
+    buzzer_s: float = 1.0
+    follow: tuple[float, ...] = (90.0, 150.0, 12.0, 20.0, 90.0, 30.0)
+    place: tuple[float, ...] = (130.0, 55.0, 34.0, 16.0, 90.0, 125.0)
+    gripper_open: float = 30.0
+    gripper_grasp: float = 125.0
+    gripper_release: float = 90.0
+    lift_servo2: float = 120.0
+    after_release_servo2: float = 90.0
+    vision: VisionConfig = field(default_factory=lambda: VisionConfig(
+        detector=DetectorSettings(quad_decimate=2.0, quad_sigma=0.0, refine_edges=True,
+                                  decode_sharpening=0.25),
+        tracker=TrackerConfig(q_px2_s3=20.0)))
+    tag_lost_s: float = 0.5
+    camera_timeout_s: float = 1.0
+    motion_margin_s: float = 3.0
+    retry_s: float = 2.0
+    retry_move_mm: float = 15.0
+    require_stationary: bool = True
+    timeouts: dict[str, float] = field(default_factory=lambda: {"validating": 2.0})
+
+    def __post_init__(self) -> None:
+        if self.wrist not in ("seed", "fixed"):
+            raise ValueError(f"wrist must be 'seed' or 'fixed', got {self.wrist!r}")
+        lo, hi = self.distance_mm
+        if not 0 <= lo < hi:
+            raise ValueError(f"distance_mm must be (min, max) with 0 <= min < max, got "
+                             f"{self.distance_mm!r}")
+        for name in ("centre_tol_px", "settle_s", "still_mm_s", "tag_lost_s",
+                     "camera_timeout_s"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
+
+    @classmethod
+    def from_preset(cls, preset: DofbotTrackPreset = DOFBOT_PRO_TRACK, fps: float = 30.0,
+                    **overrides: Any) -> TrackConfig:
+        """The seed's numbers (``preset``) at ``fps``, then ``overrides`` (field names)."""
+        t, g, c, d = preset.tracker, preset.grasp, preset.camera, preset.detector
+        gains = PidGains.per_frame(t.kp, t.ki, t.kd, fps, deadband_px=min(1.0, t.centre_tol_px))
+        w = preset.wrist_from_tag
+        kw: dict[str, Any] = dict(
+            image_centre_px=t.image_centre_px, centre_tol_px=t.centre_tol_px,
+            pid_x=gains, pid_y=gains,
+            mapping=JointMapping(out_scale=t.out_scale, servo3_div=t.servo3_div,
+                                 servo4_div=t.servo4_div),
+            camera=(c.fx, c.fy, c.cx, c.cy), hand_eye_rx_deg=preset.hand_eye.rx_deg,
+            hand_eye_t_mm=preset.hand_eye.t_mm, offset_mm=g.offset_mm,
+            z_ref_radius_mm=g.z_ref_radius_mm, z_gain=g.z_gain, distance_mm=g.distance_mm,
+            servo4_cap=g.servo4_cap, servo5=g.servo5,
+            wrist_rule={"fold_deg": w.seed_fold_deg, "gain": w.gain,
+                        "wrap_above_deg": w.wrap_above_deg, "wrap_by_deg": w.wrap_by_deg},
+            buzzer_s=g.buzzer_s, follow=preset.follow, place=preset.place,
+            gripper_open=preset.gripper_open, gripper_grasp=preset.gripper_grasp,
+            gripper_release=preset.gripper_release, lift_servo2=g.lift_servo2,
+            after_release_servo2=g.after_release_servo2,
+            vision=VisionConfig(
+                detector=DetectorSettings(family=d.family, quad_decimate=d.quad_decimate,
+                                          quad_sigma=d.quad_sigma,
+                                          refine_edges=bool(d.refine_edges),
+                                          decode_sharpening=d.decode_sharpening),
+                tracker=TrackerConfig(q_px2_s3=20.0)),
+        )
+        kw.update(overrides)
+        return cls(**kw)
+
+    def intrinsics(self) -> np.ndarray:
+        fx, fy, cx, cy = self.camera
+        return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+
+
+@dataclass(frozen=True)
+class GraspTarget:
+    """A located tag: pixel (u, v), depth (mm), camera point and arm-frame point (mm), the
+    grasp point after offsets and corrections (mm, DOFBOT frame), its horizontal distance."""
+
+    pixel: tuple[float, float]
+    depth_mm: float
+    camera_mm: tuple[float, float, float]
+    arm_mm: tuple[float, float, float]
+    target_mm: tuple[float, float, float]
+    distance_mm: float
+
+    def as_dict(self) -> dict:
+        return {"pixel": [round(v, 3) for v in self.pixel], "depth_mm": round(self.depth_mm, 2),
+                "camera_mm": [round(v, 2) for v in self.camera_mm],
+                "arm_mm": [round(v, 2) for v in self.arm_mm],
+                "target_mm": [round(v, 2) for v in self.target_mm],
+                "distance_mm": round(self.distance_mm, 2)}
+
+
+def locate(config: TrackConfig, kin: DofbotKinematics, joints, pixel, depth_mm: float
+           ) -> GraspTarget:
+    """Pixel + depth (mm along the optical axis) -> camera point (intrinsics) -> arm frame (FK
+    of ``joints`` and the hand-eye transform) -> grasp point (offsets, z correction)."""
+    fx, fy, cx, cy = config.camera
+    u, v = float(pixel[0]), float(pixel[1])
+    z = float(depth_mm)
+    pc = np.array([(u - cx) / fx * z, (v - cy) / fy * z, z, 1.0])
+    cam = kin.camera_matrix(joints, hand_eye_matrix(config.hand_eye_rx_deg, config.hand_eye_t_mm))
+    pa = (cam @ pc)[:3]
+    x, y, zz = (pa + np.asarray(config.offset_mm, float)).tolist()
+    dist = math.hypot(x, y)
+    zz = zz + (dist - config.z_ref_radius_mm) * config.z_gain - config.grasp_below_top_mm
+    return GraspTarget((u, v), z, tuple(pc[:3].tolist()), tuple(pa.tolist()), (x, y, zz), dist)
+
+
+class TrackAndGrasp(MachineBase):
+    """The track-and-grasp machine; see the module docstring. Embed it as::
+
+        m = TrackAndGrasp(arm, TrackConfig.from_preset(), clock=clock)
+        m.go()
+        for frame in camera:   # hal.camera.CameraFrame with depth, or None
+            m.step(frame)
+    """
+
+    INITIAL: ClassVar[str] = "idle"
+    STATES: ClassVar[list] = [
+        "idle", "returning", "searching", "tracking", "settling", "validating",
+        {"name": "grasping", "children": ["orient", "approach", "close", "lift"],
+         "initial": "orient"},
+        {"name": "placing", "children": ["carry", "release", "retreat"], "initial": "carry"},
+        "fault", "stopped",
+    ]
+    _LOOKING = ["tracking", "settling", "validating"]
+    TRANSITIONS: ClassVar[list] = [
+        ["start", "idle", "returning"],
+        ["ready", "returning", "searching"],
+        ["rest", "returning", "idle"],
+        ["found", "searching", "tracking"],
+        ["lost", _LOOKING, "searching"],
+        ["centred", "tracking", "settling"],
+        ["moved", ["settling", "validating"], "tracking"],
+        ["still", "settling", "validating"],
+        ["refuse", "validating", "tracking"],
+        ["grasp", "validating", "grasping_orient"],
+        ["approach", "grasping_orient", "grasping_approach"],
+        ["grip", "grasping_approach", "grasping_close"],
+        ["lift", "grasping_close", "grasping_lift"],
+        ["carry", "grasping_lift", "placing_carry"],
+        ["release", "placing_carry", "placing_release"],
+        ["retreat", "placing_release", "placing_retreat"],
+        ["placed", "placing_retreat", "returning"],
+        ["recover", "fault", "returning"],
+    ]
+    #: the trigger that follows each motion state once its motion is done
+    _NEXT: ClassVar[dict] = {
+        "grasping_orient": "approach", "grasping_approach": "grip", "grasping_close": "lift",
+        "grasping_lift": "carry", "placing_carry": "release", "placing_release": "retreat",
+        "placing_retreat": "placed",
+    }
+
+    def __init__(self, arm: Arm, config: TrackConfig | None = None, *,
+                 clock: Clock | None = None, log: EventLog | None = None,
+                 kinematics: DofbotKinematics | None = None, vision: Any = None) -> None:
+        self.config = config or TrackConfig.from_preset()
+        super().__init__(clock or arm.clock, log, self.config.timeouts)
+        self.arm = arm
+        self.kin = kinematics or getattr(arm, "kin", None) or DofbotKinematics()
+        self.vision = vision or VisionStep(self.config.vision)
+        self.pid_x = Pid(self.config.pid_x)
+        self.pid_y = Pid(self.config.pid_y)
+        self.motion: Motion | None = None
+        self.deadline = 0.0
+        self.command: tuple[float, ...] = tuple(self.config.follow)
+        self.anchor: tuple[float, ...] = tuple(self.config.follow)
+        self.target_id: Any = None
+        self.track: Any = None
+        self.result: Any = None
+        self.error_px: tuple[float, float] | None = None
+        self.target: GraspTarget | None = None
+        self.grasp_servos: tuple[float, ...] = ()
+        self.wrist = self.config.servo5
+        self.fault_reason = ""
+        self.grasps = 0
+        self.placed = 0
+        self.refusals: list[dict] = []
+        self._resume = True
+        self._last_frame_t = self.now
+        self._last_vision_t: float | None = None
+        self._seen_t = self.now
+        self._corners: dict[Any, tuple] = {}
+        self._window: list[tuple[float, tuple[float, float, float]]] = []
+        self._depth_frames = 0
+        self._refused: tuple[float, tuple[float, float, float] | None] | None = None
+        self._servo_t: float | None = None
+
+    # -- public control ----------------------------------------------------------------------
+    def go(self) -> None:
+        """Start: move to the recognition posture, then search for a tag."""
+        self.now = self.clock.now()
+        self._resume = True
+        self.fire("start", "go")
+        self._run_entries()
+
+    def stop(self, reason: str = "stop requested") -> None:  # noqa: D401 - a command
+        """Halt the arm now and go to ``stopped`` (from any state)."""
+        self.now = self.clock.now()
+        try:
+            self.arm.stop()
+        except (NotRespondingError, AlarmError) as exc:
+            reason += f" (arm stop failed: {exc})"
+        self.fire("stop", reason)
+
+    # -- looking: vision every frame ---------------------------------------------------------
+    def _see(self) -> bool:
+        """Run vision on this frame; False when there was none (camera timeout -> fault).
+        Sets ``self.track`` (the followed tag's track or None)."""
+        f = self.frame
+        if f is None:
+            if self.now - self._last_frame_t > self.config.camera_timeout_s:
+                self.fire("fault", f"camera stopped: no frame for "
+                                   f"{self.now - self._last_frame_t:.1f} s while {self.state}")
+            return False
+        self._last_frame_t = self.now
+        t = float(f.timestamp)
+        if self._last_vision_t is not None and not t > self._last_vision_t:
+            return False  # a repeated or out-of-order frame: nothing new
+        self._last_vision_t = t
+        self.result = res = self.vision.step(f.image, t, getattr(f, "depth", None))
+        for d in res.detections:
+            self._corners[d.id] = (d.corners, d.center)
+        tracks = {tr.tag_id: tr for tr in res.tracks}
+        if self.target_id not in tracks:
+            self.target_id = min(tracks) if tracks else None
+        self.track = tracks.get(self.target_id)
+        if self.track is not None and self.track.missed > 0:
+            self.track = None  # coasting on its prediction: not seen in this frame
+        if self.track is not None:
+            self._seen_t = self.now
+            self.error_px = pixel_error(self.track.center, self.config.image_centre_px)
+        return True
+
+    def _lost(self) -> bool:
+        """True (and ``lost`` fired) when the tag has not been seen for ``tag_lost_s`` (a track
+        coasting on its prediction does not count as seen; nothing is judged from it)."""
+        if self.track is not None:
+            return False
+        gone = self.now - self._seen_t
+        if gone > self.config.tag_lost_s:
+            self.fire("lost", f"tag lost: not seen for {gone:.2f} s while {self.state}",
+                      tag=self.target_id)
+            return True
+        return False
+
+    def _centred(self) -> bool:
+        ex, ey = self.error_px
+        tol = self.config.centre_tol_px
+        return abs(ex) <= tol and abs(ey) <= tol
+
+    def _servo(self) -> None:
+        """One PID step on the track's error; sends a joint move when it changes enough."""
+        t = self._last_vision_t
+        dt = 1.0 / 30.0 if self._servo_t is None else max(1e-3, t - self._servo_t)
+        self._servo_t = t
+        ex, ey = self.error_px
+        ox = self.pid_x.update(ex, dt)
+        oy = self.pid_y.update(ey, dt)
+        joints = self.config.mapping.joints(self.anchor, ox, oy)
+        if max(abs(a - b) for a, b in zip(joints, self.command)) >= self.config.min_step_deg:
+            self.arm.move_joints(joints)
+            self.command = joints
+
+    def _reset_servo(self) -> None:
+        self.pid_x.reset()
+        self.pid_y.reset()
+        self._servo_t = None
+        self.anchor = tuple(self.command)
+
+    def enter_searching(self) -> None:
+        self.vision.reset()
+        self._last_vision_t = None
+        self.target_id, self.track = None, None
+        self._last_frame_t = self.now
+
+    def step_searching(self) -> None:
+        if self._see() and self.track is not None:
+            self.fire("found", f"tag {self.track.tag_id} tracked", tag=self.track.tag_id,
+                      center=self.track.center)
+
+    def enter_tracking(self) -> None:
+        self._reset_servo()
+
+    def step_tracking(self) -> None:
+        if not self._see() or self._lost() or self.track is None:
+            return
+        self._servo()
+        still = self.track.stationary or not self.config.require_stationary
+        if self._centred() and still and not self._holding_off():
+            self.fire("centred", f"error ({self.error_px[0]:.1f}, {self.error_px[1]:.1f}) px, "
+                                 f"tag still in the image", tag=self.target_id)
+
+    def _holding_off(self) -> bool:
+        """After a refusal: wait ``retry_s``, or for the tag to move ``retry_move_mm``."""
+        if self._refused is None:
+            return False
+        t, where = self._refused
+        if self.now - t >= self.config.retry_s:
+            self._refused = None
+            return False
+        here = self._locate_now(self.command)
+        if where is not None and here is not None and \
+                math.dist(here.arm_mm, where) >= self.config.retry_move_mm:
+            self._refused = None
+            return False
+        return True
+
+    def _locate_now(self, joints) -> GraspTarget | None:
+        tr = self.track
+        if tr is None or tr.depth is None or not tr.depth.valid:
+            return None
+        return locate(self.config, self.kin, joints, tr.center, tr.depth.mm)
+
+    def enter_settling(self) -> None:
+        self._window = []
+        self._depth_frames = 0
+
+    def step_settling(self) -> None:
+        if not self._see() or self._lost() or self.track is None:
+            return
+        self._servo()
+        if not self._centred() or not self._image_still():
+            self.fire("moved", self._moved_reason(), tag=self.target_id)
+            return
+        p = self._locate_now(self.command)
+        if p is not None:
+            self._window.append((self.now, p.arm_mm))
+            self._depth_frames += 1
+        if self.now - self.entered_at < self.config.settle_s:
+            return
+        speed = self._window_speed()
+        if speed is not None and speed > self.config.still_mm_s:
+            self.fire("moved", f"tag moving in the arm frame: {speed:.1f} mm/s "
+                               f"(> {self.config.still_mm_s:g})", tag=self.target_id)
+            return
+        self.fire("still", f"centred and still for {self.now - self.entered_at:.2f} s"
+                           + ("" if speed is None else f", {speed:.1f} mm/s in the arm frame"),
+                  tag=self.target_id, speed_mm_s=speed)
+
+    def _image_still(self) -> bool:
+        return self.track.stationary or not self.config.require_stationary
+
+    def _moved_reason(self) -> str:
+        ex, ey = self.error_px
+        if not self._centred():
+            return f"off centre: error ({ex:.1f}, {ey:.1f}) px"
+        return f"tag moving in the image: {self.track.speed:.1f} px/s"
+
+    def _window_speed(self) -> float | None:
+        """Least-squares arm-frame speed (mm/s) over the settling window; None: too few frames
+        with depth."""
+        if len(self._window) < max(2, self.config.min_depth_frames):
+            return None
+        t = np.array([w[0] for w in self._window])
+        p = np.array([w[1] for w in self._window])
+        tc = t - t.mean()
+        den = float(tc @ tc)
+        if den <= 0:
+            return None
+        v = (tc @ (p - p.mean(axis=0))) / den
+        return float(np.linalg.norm(v))
+
+    def step_validating(self) -> None:
+        if not self._see() or self._lost() or self.track is None:
+            return
+        tr = self.track
+        if not self._centred() or not self._image_still():
+            self.fire("moved", "just before the grasp: " + self._moved_reason(),
+                      tag=self.target_id)
+            return
+        if tr.depth is None or not tr.depth.valid:
+            n = 0 if tr.depth is None else tr.depth.n_valid
+            self._refuse("no-depth", f"no valid depth under the tag ({n} valid pixels)", None)
+            return
+        joints = self.arm.pose().joints
+        target = locate(self.config, self.kin, joints, tr.center, tr.depth.mm)
+        lo, hi = self.config.distance_mm
+        if not lo < target.distance_mm < hi:
+            self._refuse("too-far-or-too-close",
+                         f"too far or too close: {target.distance_mm:.0f} mm from the base "
+                         f"(grasp only between {lo:g} and {hi:g} mm)", target)
+            return
+        wrist = self.config.servo5
+        if self.config.wrist == "seed" and self.target_id in self._corners:
+            corners, center = self._corners[self.target_id]
+            wrist = wrist_from_corners(corners, center, **self.config.wrist_rule)
+        try:
+            servos = self.arm.check_target(*target.target_mm, 0.0)
+        except UnreachableError as exc:
+            self._refuse("unreachable", f"unreachable: {exc}", target)
+            return
+        s = list(servos[:5])
+        s[3] = min(s[3], self.config.servo4_cap)
+        self.grasp_servos = (s[0], s[1], s[2], s[3], wrist, self.config.gripper_open)
+        self.target, self.wrist = target, wrist
+        self.grasps += 1
+        self.decide("grasp", f"tag {self.target_id} at {target.distance_mm:.0f} mm, depth "
+                             f"{target.depth_mm:.0f} mm, wrist {wrist:.1f} deg",
+                    tag=self.target_id, servos=self.grasp_servos, **target.as_dict())
+        self.arm.buzzer(self.config.buzzer_s)
+        self.fire("grasp", "centred, still, depth valid, within reach", tag=self.target_id,
+                  target_mm=target.target_mm)
+
+    def _refuse(self, what: str, reason: str, target: GraspTarget | None) -> None:
+        self.refusals.append({"t": round(self.now, 3), "what": what, "reason": reason})
+        self.decide(what, reason, **(target.as_dict() if target else {}))
+        self._refused = (self.now, target.arm_mm if target else None)
+        self.fire("refuse", reason, tag=self.target_id)
+
+    # -- motions -----------------------------------------------------------------------------
+    def _begin(self, motion: Motion) -> None:
+        self.motion = motion
+        self.deadline = self.now + motion.expected_s + self.config.motion_margin_s
+
+    def _joints(self, joints) -> None:
+        self.command = tuple(float(v) for v in joints)
+        self._begin(self.arm.move_joints(self.command))
+
+    def _gripper(self, angle: float) -> None:
+        fn = getattr(self.arm, "gripper_angle", None)
+        if fn is not None:
+            motion = fn(angle)
+        else:
+            motion = self.arm.gripper("close" if angle >= self.config.gripper_grasp else "open")
+        self.command = (*self.command[:5], float(angle))
+        self._begin(motion)
+
+    def _poll(self) -> None:
+        if not self.arm.is_done(self.motion):
+            if self.now > self.deadline:
+                self.fire("fault", f"timeout: {self.state} ({self.motion.kind}) did not finish "
+                                   f"by {self.deadline - self.motion.started:.1f} s")
+            return
+        nxt = self._NEXT.get(self.state)
+        if nxt == "placed":
+            self.placed += 1
+            self.decide("placed", f"tag {self.target_id} placed")
+        self.fire(nxt, "")
+
+    def enter_returning(self) -> None:
+        self._joints(self.config.follow)
+
+    def step_returning(self) -> None:
+        if not self.arm.is_done(self.motion):
+            if self.now > self.deadline:
+                self.fire("fault", f"timeout: returning did not finish by "
+                                   f"{self.deadline - self.motion.started:.1f} s")
+            return
+        if self._resume:
+            self.fire("ready", "at the recognition posture")
+        else:
+            self.fire("rest", "at the recognition posture after a fault; go() to resume")
+
+    def enter_grasping_orient(self) -> None:
+        self._joints((*self.command[:4], self.wrist, self.config.gripper_open))
+
+    def enter_grasping_approach(self) -> None:
+        self._joints(self.grasp_servos)
+
+    def enter_grasping_close(self) -> None:
+        self._gripper(self.config.gripper_grasp)
+
+    def enter_grasping_lift(self) -> None:
+        c = list(self.command)
+        c[1] = self.config.lift_servo2
+        self._joints(c)
+
+    def enter_placing_carry(self) -> None:
+        self._joints((*self.config.place[:5], self.config.gripper_grasp))
+
+    def enter_placing_release(self) -> None:
+        self._gripper(self.config.gripper_release)
+
+    def enter_placing_retreat(self) -> None:
+        c = list(self.command)
+        c[1] = self.config.after_release_servo2
+        self._joints(c)
+
+    def step_grasping(self) -> None:
+        self._poll()
+
+    def step_placing(self) -> None:
+        self._poll()
+
+    # -- faults ------------------------------------------------------------------------------
+    def enter_fault(self) -> None:
+        last = self.log.events[-1] if self.log.events else None
+        reason = last.reason if last else ""
+        self.fault_reason = reason
+        self._resume = False
+        self.arm.stop()
+        if last is not None and last.src == "returning":  # the recovery itself failed
+            self.fire("stop", f"recovery failed: {reason}")
+            return
+        alarms = self.arm.alarms()
+        if alarms:
+            self.arm.clear_alarms()
+            self.decide("recover", "alarm cleared", alarms=[str(a) for a in alarms])
+        self.fire("recover", f"recovering from: {reason}")
+
+    def handle_error(self, exc: Exception) -> None:
+        if self.state == "fault" or isinstance(exc, NotRespondingError):
+            self._pending_entry = None
+            self.fire("stop", f"{type(exc).__name__}: {exc}")
+            return
+        super().handle_error(exc)
+
+    def summary(self) -> dict[str, Any]:
+        """Grasps, places, refusals with reasons, the last target and the current state."""
+        return {"state": self.state, "grasps": self.grasps, "placed": self.placed,
+                "refusals": list(self.refusals), "fault": self.fault_reason,
+                "target": self.target.as_dict() if self.target else None,
+                "error_px": None if self.error_px is None else
+                [round(v, 2) for v in self.error_px]}
+
+
+def sim_config(**overrides: Any) -> TrackConfig:
+    """The seed's configuration for the simulator (``hal.simtrack``): no per-unit offsets or
+    empirical z correction (the simulated servos are exact), the grasp 20 mm below the tag's
+    face (the middle of a 40 mm block), and a recognition posture that looks down at the table
+    (the seed's follow posture looks ahead, at a block held in the hand)."""
+    kw: dict[str, Any] = dict(offset_mm=(0.0, 0.0, 0.0), z_gain=0.0, grasp_below_top_mm=20.0,
+                              follow=SIM_FOLLOW)
+    kw.update(overrides)
+    return TrackConfig.from_preset(**kw)
+
+
+#: a recognition posture looking about 65 deg down at the table, ~240 mm in front of the base
+SIM_FOLLOW = (90.0, 75.0, 20.0, 20.0, 90.0, 30.0)
+
+__all__ = ["GraspTarget", "SIM_FOLLOW", "TrackAndGrasp", "TrackConfig", "locate", "sim_config"]

@@ -1,0 +1,251 @@
+"""``fake://?model=dofbot``: an in-memory DOFBOT Pro (six servos) for replay tests and the
+track-and-grasp simulator.
+
+Frames and units as ``hal.dofbot.driver``: Cartesian targets in mm in the DOFBOT arm frame
+(+y the arm's front), ``r`` the wrist roll (servo 5 = r + 90), joints the six servo angles in
+degrees (servo 6 the gripper: open 30, grasp 125, release 90). Kinematics and limits are
+``DofbotKinematics``'s.
+
+Like the board, a new command *retargets* the servos it addresses at once (there is no queue):
+each servo moves linearly from where it is to its new target over the command's time, which is
+the largest travel / ``speed_dps`` (at least ``min_move_s``; the gripper at least ``gripper_s``).
+A motion is done when its time is over. Every command is recorded (``commands``, as
+``hal.fake.FakeCommand``). Faults on demand, as ``hal.fake.FakeArm``: ``schedule_alarm`` (the
+real board has no alarms; this stands for any motion failure: servos freeze where they are and
+``is_done`` raises ``AlarmError``), ``stall`` (servos make no progress) and ``disconnect``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+from hal.arm import Alarm, Arm, ArmInfo, Motion, Pose, check_finite
+from hal.clock import Clock, ManualClock
+from hal.dofbot.kinematics import DofbotKinematics
+from hal.errors import AlarmError, NotRespondingError, NotSupportedError, UnreachableError
+from hal.fake import FakeCommand
+
+GRIPPER_ANGLES = {"open": 30.0, "close": 125.0, "off": 90.0, "release": 90.0}
+SPANS = (180.0, 180.0, 180.0, 180.0, 270.0, 180.0)
+
+
+@dataclass
+class _Servo:
+    start: float
+    target: float
+    t0: float = 0.0
+    duration: float = 0.0
+
+    def at(self, t: float) -> float:
+        if self.duration <= 0 or t >= self.t0 + self.duration:
+            return self.target
+        f = max(0.0, (t - self.t0) / self.duration)
+        return self.start + (self.target - self.start) * f
+
+
+@dataclass
+class FakeDofbot(Arm):
+    """An in-memory DOFBOT; see the module docstring."""
+
+    clock: Clock = field(default_factory=ManualClock)
+    kin: DofbotKinematics = field(default_factory=DofbotKinematics)
+    speed_dps: float = 90.0
+    min_move_s: float = 0.1
+    gripper_s: float = 0.5
+    start: tuple[float, ...] = (90.0, 90.0, 90.0, 90.0, 90.0, 90.0)
+    home_joints: tuple[float, ...] = (90.0, 90.0, 90.0, 90.0, 90.0, 90.0)
+
+    model = "fake-dofbot"
+    capabilities = frozenset({"gripper", "buzzer", "home"})
+
+    def __post_init__(self) -> None:
+        self.commands: list[FakeCommand] = []
+        self.connected = True
+        self._servos = [_Servo(float(a), float(a)) for a in self.start]
+        self._index = 0
+        self._epoch = 0
+        self._ends: dict[int, float] = {}
+        self._alarms: set[int] = set()
+        self._scheduled: list[tuple[float, int]] = []
+        self._stalled_at: float | None = None
+        self.buzzes: list[float] = []
+
+    # -- faults -------------------------------------------------------------------------------
+    def schedule_alarm(self, code: int = 1, after_s: float = 0.0) -> None:
+        """Raise alarm ``code`` ``after_s`` seconds from now: servos freeze where they are."""
+        self._scheduled.append((self.clock.now() + after_s, code))
+
+    def stall(self, stalled: bool = True) -> None:
+        """Servos stop making progress (``stall(False)``: they go on)."""
+        now = self.clock.now()
+        if stalled and self._stalled_at is None:
+            self._freeze(now)
+            self._stalled_at = now
+        elif not stalled and self._stalled_at is not None:
+            self._stalled_at = None
+
+    def disconnect(self) -> None:
+        """From now on every call raises ``NotRespondingError``."""
+        self.connected = False
+
+    def reconnect(self) -> None:
+        self.connected = True
+
+    # -- internals ----------------------------------------------------------------------------
+    def _check(self, name: str) -> None:
+        if not self.connected:
+            raise NotRespondingError(f"fake DOFBOT is disconnected ({name} not delivered)")
+
+    def _record(self, name: str, *args: object) -> None:
+        self._check(name)
+        self.commands.append(FakeCommand(self.clock.now(), name, tuple(args)))
+
+    def _freeze(self, t: float) -> None:
+        for s in self._servos:
+            a = s.at(t)
+            s.start = s.target = a
+            s.duration = 0.0
+
+    def _advance(self) -> None:
+        now = self.clock.now()
+        due = [(t, c) for t, c in self._scheduled if t <= now]
+        if due:
+            self._freeze(min(t for t, _ in due))
+            self._alarms.update(c for _, c in due)
+            self._scheduled = [(t, c) for t, c in self._scheduled if t > now]
+
+    def angles(self) -> tuple[float, ...]:
+        """The six servo angles now (deg)."""
+        self._advance()
+        t = self.clock.now() if self._stalled_at is None else self._stalled_at
+        return tuple(s.at(t) for s in self._servos)
+
+    def planned(self) -> tuple[float, ...]:
+        """Where each servo was last sent (deg)."""
+        return tuple(s.target for s in self._servos)
+
+    def _refuse_if_alarm(self) -> None:
+        self._advance()
+        if self._alarms:
+            raise AlarmError(self.alarms_now())
+
+    def alarms_now(self) -> list[Alarm]:
+        return [Alarm(c, f"fake DOFBOT alarm {c}") for c in sorted(self._alarms)]
+
+    def _send(self, kind: str, targets: dict[int, float], shown: tuple, min_s: float) -> Motion:
+        now = self.clock.now()
+        current = self.angles()
+        travel = max((abs(a - current[i]) for i, a in targets.items()), default=0.0)
+        duration = max(min_s, travel / self.speed_dps)
+        for i, a in targets.items():
+            self._servos[i] = _Servo(current[i], float(a), now, duration)
+        self._index += 1
+        self._ends[self._index] = now + duration
+        return Motion(kind, self._index, tuple(float(v) for v in shown), now, duration,
+                      self._epoch)
+
+    # -- Arm ----------------------------------------------------------------------------------
+    def info(self) -> ArmInfo:
+        self._record("info")
+        return ArmInfo(self.model, "fake DOFBOT", "FAKE-DOFBOT-0001", "0", self.capabilities)
+
+    def pose(self) -> Pose:
+        self._record("pose")
+        a = self.angles()
+        tool = self.kin.forward(a)
+        return Pose(tool.x, tool.y, tool.z, tool.roll, a)
+
+    def alarms(self) -> list[Alarm]:
+        self._record("alarms")
+        self._advance()
+        return self.alarms_now()
+
+    def clear_alarms(self) -> None:
+        self._record("clear_alarms")
+        self._advance()
+        self._alarms.clear()
+
+    def check_target(self, x: float, y: float, z: float, r: float = 0.0, *,
+                     pitch: float | None = None) -> tuple[float, ...]:
+        check_finite((x, y, z, r), ("x", "y", "z", "r"))
+        return self.kin.inverse(x, y, z, r, pitch=pitch, near=self.planned()[:5]).servos
+
+    def move_to(self, x: float, y: float, z: float, r: float = 0.0, *, mode: str = "movj",
+                pitch: float | None = None) -> Motion:
+        if mode != "movj":
+            raise NotSupportedError(f"the DOFBOT moves servos directly: mode {mode!r} is not "
+                                    "available (movj)")
+        servos = self.check_target(x, y, z, r, pitch=pitch)
+        self._refuse_if_alarm()
+        self._record("move_to", float(x), float(y), float(z), float(r))
+        return self._send("move", dict(enumerate(servos)), (x, y, z, r), self.min_move_s)
+
+    def move_joints(self, joints: Sequence[float]) -> Motion:
+        vals = [float(v) for v in joints]
+        if len(vals) not in (5, 6):
+            raise UnreachableError(f"the DOFBOT takes 5 or 6 servo angles, got {len(vals)}",
+                                   limit="joints")
+        check_finite(vals, [f"s{i}" for i in range(1, len(vals) + 1)])
+        for i, v in enumerate(vals):
+            if not 0.0 <= v <= SPANS[i]:
+                raise UnreachableError(f"servo {i + 1} would be {v:g} deg, outside "
+                                       f"0..{SPANS[i]:g} deg", limit=f"servo {i + 1}")
+        self.kin.limits.check(vals[:5])
+        self._refuse_if_alarm()
+        self._record("move_joints", *vals)
+        return self._send("joints", dict(enumerate(vals)), tuple(vals), self.min_move_s)
+
+    def home(self) -> Motion:
+        self._refuse_if_alarm()
+        self._record("home")
+        return self._send("home", dict(enumerate(self.home_joints)), self.home_joints,
+                          self.min_move_s)
+
+    def gripper(self, action: str) -> Motion:
+        if action not in GRIPPER_ANGLES:
+            raise ValueError(f"unknown gripper action {action!r} (open, close, off or release)")
+        return self.gripper_angle(GRIPPER_ANGLES[action], kind=f"grip-{action}")
+
+    def gripper_angle(self, angle: float, *, kind: str = "grip") -> Motion:
+        a = float(angle)
+        if not 0.0 <= a <= 180.0:
+            raise UnreachableError(f"servo 6 would be {a:g} deg, outside 0..180", limit="servo 6")
+        self._refuse_if_alarm()
+        self._record("gripper", a)
+        return self._send(kind, {5: a}, (a,), self.gripper_s)
+
+    def buzzer(self, seconds: float) -> None:
+        if not 0 <= seconds <= 5:
+            raise ValueError(f"buzzer time must be 0..5 s, got {seconds!r}")
+        self._record("buzzer", float(seconds))
+        self.buzzes.append(self.clock.now())
+
+    def stop(self) -> None:
+        self._record("stop")
+        self._freeze(self.clock.now())
+        self._epoch += 1
+
+    def is_done(self, motion: Motion) -> bool:
+        self._check("is_done")
+        self._advance()
+        if self._alarms:
+            raise AlarmError(self.alarms_now())
+        if motion.epoch != self._epoch:
+            return True  # a stop() held the servos: nothing more will happen for it
+        if self._stalled_at is not None:
+            return False
+        return self.clock.now() >= self._ends.get(motion.index, math.inf) - 1e-9
+
+
+def open_fake_dofbot(opts: dict, clock: Clock) -> FakeDofbot:
+    """The fake DOFBOT for ``fake://?model=dofbot`` (option ``speed``: servo speed, deg/s)."""
+    kw = {}
+    if "speed" in opts:
+        if not opts["speed"] > 0:
+            raise ValueError("speed must be > 0")
+        kw["speed_dps"] = opts["speed"]
+    if "dwell" in opts:
+        kw["gripper_s"] = opts["dwell"]
+    return FakeDofbot(clock=clock, **kw)

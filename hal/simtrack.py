@@ -1,0 +1,198 @@
+"""The closed-loop simulator for track-and-grasp: the fake DOFBOT with a depth camera on its
+wrist, and a tag block on the table that can move and stop.
+
+``TrackWorld`` holds one ``ManualClock``, a ``hal.dofbot.fake.FakeDofbot`` and a block (a
+``vision.render.Brick`` with a ``Tag`` on its top face). Each ``camera.read()`` advances the clock
+by one frame period, places the renderer's camera where FK of the arm's servos *now* and the
+hand-eye transform put it, and returns a frame whose colour and depth images are rendered when
+first used. Closing the gripper with the gripping point within ``GRIP_XY_MM`` of the block's
+centre (and below its top) picks it up; the block then follows the gripping point and is put
+down where the gripper opens (on the table).
+
+Frames: the arm works in the DOFBOT frame (+y front, mm); the renderer's world is the project's
+x-forward frame (``hal.dofbot.kinematics.to_x_forward``). Block positions given to and reported
+by this module (``block_xy``, ``block_motion``) are in the **DOFBOT frame**, mm.
+
+Motion of the block: ``move_block(vx, vy, until=None)`` (mm/s, DOFBOT frame) moves it from now on
+(until the given clock time, then it rests).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from hal.camera import Camera
+from hal.clock import ManualClock
+from hal.dofbot.fake import FakeDofbot
+from hal.dofbot.kinematics import DofbotKinematics, hand_eye_matrix, to_x_forward
+from hal.dofbot.preset import DOFBOT_PRO_TRACK
+
+GRIP_XY_MM = 10.0
+_TO_FWD = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])  # DOFBOT -> x-forward
+
+
+@dataclass
+class Block:
+    """The tag block: centre (x, y) mm in the DOFBOT frame, edge and height mm, tag id and
+    tag size (black square, mm), yaw deg (in the x-forward frame, as the renderer's)."""
+
+    x: float = 0.0
+    y: float = 240.0
+    size_mm: float = 40.0
+    tag_id: int = 0
+    tag_mm: float = 25.0
+    yaw_deg: float = 0.0
+    vx: float = 0.0
+    vy: float = 0.0
+    until: float | None = None
+
+
+class TrackWorld:
+    """A tag block on a table, the fake DOFBOT and its wrist camera on one clock."""
+
+    def __init__(self, block: Block | None = None, *, fps: float = 30.0,
+                 start: tuple[float, ...] | None = None, preset=DOFBOT_PRO_TRACK,
+                 kin: DofbotKinematics | None = None, effects=None, seed: int = 0,
+                 speed_dps: float = 90.0, table_z_mm: float = 0.0) -> None:
+        from vision.render import PinholeCamera
+
+        self.fps = fps
+        self.clock = ManualClock()
+        self.block = block or Block()
+        self.table_z_mm = table_z_mm
+        c = preset.camera
+        self.camera_model = PinholeCamera(c.fx, c.fy, c.cx, c.cy, c.width, c.height)
+        self.hand_eye = hand_eye_matrix(preset.hand_eye.rx_deg, preset.hand_eye.t_mm)
+        from armsm.track import SIM_FOLLOW
+
+        self.arm = FakeDofbot(clock=self.clock, kin=kin or DofbotKinematics(),
+                              start=tuple(start or SIM_FOLLOW), speed_dps=speed_dps)
+        self.effects = effects
+        self.rng = np.random.default_rng(seed)
+        self.held = False
+        self._t_block = self.clock.now()
+        self._hook_gripper()
+        self.camera = TrackCamera(self)
+
+    # -- the block ----------------------------------------------------------------------------
+    def move_block(self, vx: float, vy: float, until: float | None = None) -> None:
+        """Move the block at (vx, vy) mm/s (DOFBOT frame) from now until clock time ``until``."""
+        self._update_block()
+        self.block.vx, self.block.vy, self.block.until = float(vx), float(vy), until
+
+    def _update_block(self) -> None:
+        now = self.clock.now()
+        b = self.block
+        if self.held:
+            p = self.arm.kin.forward(self.arm.angles())
+            b.x, b.y = p.x, p.y
+        else:
+            end = now if b.until is None else min(now, max(b.until, self._t_block))
+            dt = end - self._t_block
+            if dt > 0:
+                b.x += b.vx * dt
+                b.y += b.vy * dt
+            if b.until is not None and now >= b.until:
+                b.vx = b.vy = 0.0
+                b.until = None
+        self._t_block = now
+
+    def block_xy(self) -> tuple[float, float]:
+        """The block's centre now (mm, DOFBOT frame)."""
+        self._update_block()
+        return self.block.x, self.block.y
+
+    def _hook_gripper(self) -> None:
+        arm, world = self.arm, self
+        plain = arm.gripper_angle
+
+        def gripper_angle(angle: float, *, kind: str = "grip"):
+            motion = plain(angle, kind=kind)
+            world._update_block()
+            tool = arm.kin.forward(arm.planned())
+            b = world.block
+            top = world.table_z_mm + b.size_mm
+            if angle >= 110 and not world.held:
+                if math.hypot(tool.x - b.x, tool.y - b.y) <= GRIP_XY_MM and tool.z <= top:
+                    world.held = True
+                    b.vx = b.vy = 0.0
+            elif angle < 110 and world.held:
+                world.held = False
+                b.x, b.y = tool.x, tool.y
+            return motion
+
+        arm.gripper_angle = gripper_angle  # type: ignore[method-assign]
+
+    # -- rendering ----------------------------------------------------------------------------
+    def scene_now(self):
+        from vision.render import Brick, Scene, Tag
+
+        self._update_block()
+        b = self.block
+        fx, fy, _ = to_x_forward(b.x, b.y, 0.0)
+        top = self.table_z_mm + b.size_mm
+        if self.held:
+            return Scene(table_z_mm=self.table_z_mm)  # lifted away: out of the picture
+        return Scene(tags=[Tag(b.tag_id, fx, fy, b.yaw_deg, b.tag_mm, z_mm=top)],
+                     bricks=[Brick("white", fx, fy, b.yaw_deg, b.size_mm, b.size_mm,
+                                   b.size_mm - 0.5)],
+                     table_z_mm=self.table_z_mm)
+
+    def camera_now(self):
+        """The renderer camera at the arm's current servo angles (x-forward world)."""
+        m = self.arm.kin.camera_matrix(self.arm.angles(), self.hand_eye)
+        return self.camera_model.with_pose(_TO_FWD @ m[:3, :3], _TO_FWD @ m[:3, 3])
+
+
+class TrackFrame:
+    """A ``CameraFrame`` look-alike whose colour and depth images are rendered when first used."""
+
+    def __init__(self, world: TrackWorld, timestamp: float, index: int) -> None:
+        self._world, self._scene, self._camera = world, world.scene_now(), world.camera_now()
+        self.timestamp, self.index = timestamp, index
+        self._image = self._depth = None
+        self.truth = {"block_xy": world.block_xy()}
+
+    def _render(self) -> None:
+        from vision.render import render
+
+        w = self._world
+        self._image, _, self._depth = render(self._scene, self._camera, w.effects,
+                                             supersample=1, rng=w.rng, depth=True)
+
+    @property
+    def image(self):
+        if self._image is None:
+            self._render()
+        return self._image
+
+    @property
+    def depth(self):
+        if self._depth is None:
+            self._render()
+        return self._depth
+
+    @property
+    def size(self) -> tuple[int, int]:
+        return self._world.camera_model.width, self._world.camera_model.height
+
+
+class TrackCamera(Camera):
+    """Frames of the world from the wrist camera; each read advances the clock one period."""
+
+    def __init__(self, world: TrackWorld) -> None:
+        self.world = world
+        self.index = 0
+
+    def read(self) -> TrackFrame:
+        w = self.world
+        w.clock.advance(1.0 / w.fps)
+        frame = TrackFrame(w, w.clock.now(), self.index)
+        self.index += 1
+        return frame
+
+
+__all__ = ["Block", "TrackCamera", "TrackFrame", "TrackWorld"]

@@ -1,0 +1,327 @@
+"""The track-and-grasp machine replayed on small recordings (made here, once per session, from the
+track simulator's wrist camera held still at the recognition posture) with the fake DOFBOT: the
+exact sequence of states and arm commands for a good scene and for each fault."""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import json
+import math
+
+import numpy as np
+import pytest
+
+import hal
+from armsm.core import EventLog
+from armsm.servo import JointMapping, Pid, PidGains, wrist_from_corners
+from armsm.track import SIM_FOLLOW, TrackAndGrasp, TrackConfig, locate, sim_config
+from hal.camera import Camera, CameraFrame, record
+from hal.clock import ManualClock
+from hal.dofbot.fake import FakeDofbot
+from hal.dofbot.kinematics import DofbotKinematics, ServoLimits
+from hal.simtrack import Block, TrackWorld
+
+FPS = 30.0
+
+
+def _centre_block(table_z=0.0, size=40.0):
+    """Block (x, y) whose tag centre is seen at pixel (320, 240) from the recognition posture."""
+    w = TrackWorld(Block(), table_z_mm=table_z)
+    cfg = sim_config()
+    m = w.arm.kin.camera_matrix(SIM_FOLLOW, w.hand_eye)
+    fx, fy, cx, cy = cfg.camera
+    d = m[:3, :3] @ np.array([(320 - cx) / fx, (240 - cy) / fy, 1.0])
+    o = m[:3, 3]
+    lam = (table_z + size - o[2]) / d[2]
+    p = o + lam * d
+    return float(p[0]), float(p[1])
+
+
+class _ZeroDepth(Camera):
+    def __init__(self, cam):
+        self.cam = cam
+
+    def read(self):
+        f = self.cam.read()
+        return CameraFrame(f.image, f.timestamp, f.index, np.zeros_like(f.depth), None)
+
+
+def _record(path, frames, block, table_z=0.0, motion=None, zero_depth=False):
+    w = TrackWorld(block, table_z_mm=table_z)
+    if motion:
+        w.move_block(*motion)
+    cam = _ZeroDepth(w.camera) if zero_depth else w.camera
+    record(cam, path, frames)
+    return str(path)
+
+
+@pytest.fixture(scope="module")
+def rec(tmp_path_factory):
+    base = tmp_path_factory.mktemp("track")
+    x, y = _centre_block()
+    fx, fy = _centre_block(table_z=-150.0)
+    return {
+        "good": _record(base / "good", 12, Block(x=x, y=y)),
+        "empty": _record(base / "empty", 4, Block(x=400.0, y=600.0)),
+        "nodepth": _record(base / "nodepth", 12, Block(x=x, y=y), zero_depth=True),
+        "far": _record(base / "far", 12, Block(x=fx, y=fy), table_z=-150.0),
+        "slow": _record(base / "slow", 60, Block(x=x - 5.0, y=y), motion=(5.0, 0.0)),
+        "xy": (x, y),
+    }
+
+
+class Rig:
+    """The machine on the fake DOFBOT fed by a looping recording, on one manual clock (the
+    frames' timestamps are the clock's)."""
+
+    def __init__(self, recording, arm=None, config=None, sink=None):
+        self.clock = ManualClock()
+        self.arm = arm or hal.open_arm("fake://?model=dofbot", clock=self.clock)
+        self.arm.clock = self.clock
+        self.use(recording)
+        self.m = TrackAndGrasp(self.arm, config or sim_config(), clock=self.clock,
+                               log=EventLog(sink))
+        self.camera_on = True
+
+    def use(self, recording):
+        self.camera = hal.open_camera(f"recorded://{recording}?loop=1")
+
+    def run(self, until=lambda m: False, max_s=30.0):
+        end = self.clock.now() + max_s
+        while self.clock.now() < end:
+            self.clock.advance(1 / FPS)
+            f = None
+            if self.camera_on:
+                f = dataclasses.replace(self.camera.read(), timestamp=self.clock.now())
+            self.m.step(f)
+            if until(self.m):
+                return
+        raise AssertionError(f"still in {self.m.state} after {max_s} s")
+
+    def commands(self):
+        return [(c.name, *c.args) for c in self.arm.commands
+                if c.name not in ("pose", "alarms", "info")]
+
+    def states(self):
+        return self.m.log.states()
+
+
+GRASP_STATES = ["grasping_orient", "grasping_approach", "grasping_close", "grasping_lift",
+                "placing_carry", "placing_release", "placing_retreat"]
+LOOK = ["idle", "returning", "searching", "tracking", "settling", "validating"]
+
+
+def test_good_scene_exact_states_and_commands(rec):
+    rig = Rig(rec["good"])
+    rig.m.go()
+    rig.run(lambda m: m.placed and m.state == "searching")
+    assert rig.states() == LOOK + GRASP_STATES + ["returning", "searching"]
+    s = rig.m.grasp_servos
+    w = rig.m.wrist
+    follow = tuple(SIM_FOLLOW)
+    place = (130.0, 55.0, 34.0, 16.0, 90.0)
+    expected = [
+        ("move_joints", *follow),
+        ("buzzer", 1.0),
+        ("move_joints", *follow[:4], w, 30.0),                    # orient the wrist, open
+        ("move_joints", *s),                                      # approach
+        ("gripper", 125.0),                                       # close
+        ("move_joints", s[0], 120.0, *s[2:5], 125.0),             # lift (servo 2 = 120)
+        ("move_joints", *place, 125.0),                           # carry
+        ("gripper", 90.0),                                        # release
+        ("move_joints", place[0], 90.0, *place[2:5], 90.0),       # retreat (servo 2 = 90)
+        ("move_joints", *follow),                                 # back to recognition
+    ]
+    assert rig.commands() == expected
+    x, y = rec["xy"]
+    tx, ty, tz = rig.m.target.target_mm
+    assert math.hypot(tx - x, ty - y) < 1.0 and abs(tz - 20.0) < 1.0  # block middle
+    assert s[5] == 30.0 and s[3] <= 90.0
+    grasp = [e for e in rig.m.log.events if e.kind == "decision" and e.trigger == "grasp"]
+    assert len(grasp) == 1 and rig.m.summary()["grasps"] == 1 and rig.m.summary()["placed"] == 1
+    buzz_t = next(c.t for c in rig.arm.commands if c.name == "buzzer")
+    assert buzz_t == grasp[0].t  # the buzzer sounds on the decision
+
+
+def test_nothing_happens_until_go(rec):
+    rig = Rig(rec["good"])
+    for _ in range(30):
+        rig.clock.advance(1 / FPS)
+        rig.m.step(dataclasses.replace(rig.camera.read(), timestamp=rig.clock.now()))
+    assert rig.m.state == "idle" and rig.commands() == []
+
+
+def test_alarm_mid_move_faults_then_returns(rec):
+    rig = Rig(rec["good"])
+    rig.m.go()
+    rig.run(lambda m: m.state == "grasping_approach")
+    rig.arm.schedule_alarm(7, after_s=0.2)
+    rig.run(lambda m: m.state == "idle")
+    assert rig.states()[-4:] == ["grasping_approach", "fault", "returning", "idle"]
+    assert "AlarmError" in rig.m.fault_reason
+    names = [c[0] for c in rig.commands()]
+    assert names[-4:] == ["move_joints", "stop", "clear_alarms", "move_joints"]
+    assert rig.commands()[-1] == ("move_joints", *SIM_FOLLOW)
+    assert rig.arm.alarms() == []
+
+
+def test_tag_lost_while_settling_goes_searching(rec):
+    rig = Rig(rec["good"])
+    rig.m.go()
+    rig.run(lambda m: m.state == "settling")
+    rig.use(rec["empty"])
+    rig.run(lambda m: m.state == "searching" and m.steps > 10)
+    assert rig.states() == LOOK[:5] + ["searching"]
+    (reason,) = rig.m.log.reasons("lost")
+    assert reason.startswith("tag lost: not seen for") and "while settling" in reason
+    assert [c[0] for c in rig.commands()] == ["move_joints"]  # no grasp started
+    t_lost = rig.m.log.events[-1].t
+    t_gone = next(e.t for e in rig.m.log.events if e.dst == "settling")
+    assert t_lost - t_gone == pytest.approx(0.5, abs=3 / FPS)  # tag_lost_s
+
+
+def test_zero_depth_refuses_and_goes_back_to_tracking(rec):
+    rig = Rig(rec["nodepth"])
+    rig.m.go()
+    rig.run(lambda m: m.log.reasons("refuse"))
+    assert rig.states() == LOOK + ["tracking"]
+    (reason,) = rig.m.log.reasons("refuse")
+    assert reason.startswith("no valid depth under the tag")
+    assert [c[0] for c in rig.commands()] == ["move_joints"]  # no buzzer, no grasp
+    # held off for retry_s: no second refusal within it
+    t0 = rig.clock.now()
+    rig.run(lambda m: m.clock.now() - t0 > 1.5)
+    assert len(rig.m.log.reasons("refuse")) == 1
+    assert rig.m.summary()["refusals"][0]["what"] == "no-depth"
+
+
+def test_too_far_is_refused(rec):
+    rig = Rig(rec["far"])
+    rig.m.go()
+    rig.run(lambda m: m.log.reasons("refuse"))
+    assert rig.states() == LOOK + ["tracking"]
+    (reason,) = rig.m.log.reasons("refuse")
+    assert reason.startswith("too far or too close: ") and "between 180 and 300 mm" in reason
+    dist = next(e.data["distance_mm"] for e in rig.m.log.events
+                if e.trigger == "too-far-or-too-close")
+    assert dist > 300
+    assert "buzzer" not in [c[0] for c in rig.commands()]
+
+
+def test_out_of_reach_target_is_refused(rec):
+    clock = ManualClock()
+    arm = FakeDofbot(clock=clock, kin=DofbotKinematics(limits=ServoLimits(s2=(60.0, 180.0))))
+    rig = Rig(rec["good"], arm=arm)
+    rig.m.go()
+    rig.run(lambda m: m.log.reasons("refuse"))
+    assert rig.states() == LOOK + ["tracking"]
+    (reason,) = rig.m.log.reasons("refuse")
+    assert reason.startswith("unreachable: ") and "servo 2" in reason
+    assert [c[0] for c in rig.commands()] == ["move_joints"]
+
+
+def test_camera_that_stops(rec):
+    rig = Rig(rec["good"])
+    rig.m.go()
+    rig.run(lambda m: m.state == "tracking")
+    rig.camera_on = False
+    rig.run(lambda m: m.state == "idle")
+    assert rig.states() == LOOK[:4] + ["fault", "returning", "idle"]
+    assert rig.m.fault_reason.startswith("camera stopped: no frame for")
+    assert [c[0] for c in rig.commands()] == ["move_joints", "stop", "move_joints"]
+
+
+def test_slowly_moving_tag_never_grasped(rec):
+    rig = Rig(rec["slow"])
+    rig.m.go()
+    t0 = rig.clock.now()
+    rig.run(lambda m: m.clock.now() - t0 > 6.0)
+    assert rig.m.grasps == 0
+    assert not any(e.trigger == "grasp" for e in rig.m.log.events)
+    assert "buzzer" not in [c[0] for c in rig.commands()]
+    assert "tracking" in rig.states()
+
+
+def test_arm_that_stops_answering_ends_stopped(rec):
+    rig = Rig(rec["good"])
+    rig.m.go()
+    rig.run(lambda m: m.state == "grasping_approach")
+    rig.arm.disconnect()
+    rig.run(lambda m: m.state == "stopped", max_s=2)
+    assert "NotRespondingError" in rig.m.log.events[-1].reason
+
+
+def test_motion_timeout_is_a_fault(rec):
+    rig = Rig(rec["good"], config=sim_config(motion_margin_s=0.5))
+    rig.m.go()
+    rig.run(lambda m: m.state == "grasping_approach")
+    rig.arm.stall()
+    rig.run(lambda m: m.log.reasons("fault"))
+    (reason,) = rig.m.log.reasons("fault")
+    assert reason.startswith("timeout: grasping_approach (joints) did not finish")
+    rig.run(lambda m: m.state == "stopped")  # still stalled: returning cannot finish either
+    assert rig.m.log.reasons("stop")[-1].startswith("recovery failed: timeout: returning")
+
+
+def test_stop_event_log_and_listeners(rec):
+    sink = io.StringIO()
+    rig = Rig(rec["good"], sink=sink)
+    seen, decided = [], []
+    rig.m.on_transition(lambda e: seen.append(e.dst))
+    rig.m.on_decision(lambda e: decided.append(e.trigger))
+    rig.m.go()
+    rig.run(lambda m: m.state == "grasping_close")
+    rig.m.stop("operator")
+    assert rig.m.state == "stopped" and rig.commands()[-1] == ("stop",)
+    assert seen[-1] == "stopped" and decided == ["grasp"]
+    lines = [json.loads(x) for x in sink.getvalue().splitlines()]
+    g = next(x for x in lines if x["kind"] == "decision")
+    assert set(g["data"]) >= {"target_mm", "depth_mm", "distance_mm", "servos", "pixel"}
+    rig.m.go()
+    assert rig.m.state == "stopped"
+
+
+# -- pure parts ---------------------------------------------------------------------------------
+def test_pid_integrates_clamps_and_filters():
+    g = PidGains(kp=0.0, ki=1.0, kd=0.0, out_limit=5.0, filter_s=0.0)
+    p = Pid(g)
+    for _ in range(100):
+        out = p.update(10.0, 0.1)
+    assert out == 5.0 and p.integral == pytest.approx(5.0)  # anti-windup: held at the limit
+    assert p.update(-10.0, 0.1) < 5.0  # unwinds at once
+    f = Pid(PidGains(kp=1.0, ki=0.0, kd=0.0, filter_s=0.1))
+    assert f.update(10.0, 0.1) == pytest.approx(5.0)  # first-order filter, a = dt/(tau+dt)
+    d = Pid(PidGains(kp=0.25, ki=0.0, kd=0.0, deadband_px=2.0, filter_s=0.0))
+    assert d.update(1.5, 0.03) == 0.0 and d.update(4.0, 0.03) == 1.0
+    vendor = PidGains.per_frame(0.25, 0.1, 0.05, 30.0)
+    assert vendor.ki == pytest.approx(3.0) and vendor.kd == pytest.approx(0.05 / 30)
+    with pytest.raises(ValueError):
+        Pid(g).update(1.0, 0.0)
+
+
+def test_joint_mapping_couples_servos_2_to_4():
+    m = JointMapping(sign_x=1.0, sign_y=1.0)
+    assert m.increments(10.0, 45.0) == pytest.approx((1.0, 4.5, 1.0, 1.5))
+    j = m.joints((90, 150, 12, 20, 90, 30), 0.0, -2000.0)
+    assert j == (90.0, 0.0, 0.0, 0.0, 90.0, 30.0)  # clamped to the servo ranges
+
+
+def test_wrist_from_corners_seed_rule():
+    c = (100.0, 100.0)
+    assert wrist_from_corners([(110.0, 110.0)] * 4, c) == pytest.approx(90.0)  # a = 45 -> 90
+    assert wrist_from_corners([(90.0, 110.0)] * 4, c) == pytest.approx(180.0 - 90.0)  # 135 -> 90
+    assert wrist_from_corners([(110.0, 100.0)] * 4, c) == pytest.approx(0.0)
+
+
+def test_locate_round_trip():
+    cfg = TrackConfig.from_preset(offset_mm=(0.0, 0.0, 0.0), z_gain=0.0)
+    kin = DofbotKinematics()
+    t = locate(cfg, kin, SIM_FOLLOW, (cfg.camera[2], cfg.camera[3]), 150.0)
+    from hal.dofbot.kinematics import hand_eye_matrix
+
+    cam = kin.camera_matrix(SIM_FOLLOW, hand_eye_matrix())
+    assert np.allclose(t.arm_mm, cam[:3, 3] + 150.0 * cam[:3, 2])
+    pre = TrackConfig.from_preset()
+    t2 = locate(pre, kin, SIM_FOLLOW, (320.0, 240.0), 150.0)
+    assert t2.target_mm[0] == pytest.approx(t2.arm_mm[0] - 11.0)
