@@ -61,7 +61,9 @@ def cli() -> None:
 
 def _register() -> None:
     from cli.arm import arm
+    from cli.bus import bus
     from cli.calibrate import calibrate
+    from cli.carrier import carrier
     from cli.detect import detect
     from cli.graph import graph
     from cli.locate import locate
@@ -72,7 +74,8 @@ def _register() -> None:
     from cli.track import track
 
     calibrate.add_command(table)
-    for command in (arm, calibrate, detect, graph, locate, pick, record, sim, track):
+    for command in (arm, bus, calibrate, carrier, detect, graph, locate, pick, record, sim,
+                    track):
         cli.add_command(command)
 
 

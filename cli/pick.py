@@ -1,9 +1,13 @@
 """``armsm pick``: run the pick-and-place machine on an arm and a camera — by default on the
-closed-loop simulator with the bundled table scene (no hardware)."""
+closed-loop simulator with the bundled table scene (no hardware). With ``--bus`` the semaphore
+comes from the bus and the state and events go to it (``armsm.bus.link``); on the simulator the
+bus can also deliver bricks (``armsm carrier``) and the simulated clock is paced to the wall
+clock (``--speed``)."""
 
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 
 import click
@@ -59,9 +63,20 @@ def _annotate(frame, machine):
               help="Save annotated frames (perception and every transition) here.")
 @click.option("--max-time", type=float, default=600.0, show_default=True, metavar="S",
               help="Give up after this long (clock time: virtual on the simulator).")
+@click.option("--bus", "bus_uri", default=None, metavar="URI",
+              help="Take the semaphore from this bus and publish state and events "
+                   "(inproc://CELL, zenoh://CELL?listen=...&connect=...).")
+@click.option("--require", multiple=True, metavar="ROLE",
+              help="With --bus: pause (after the current motion) while no peer of this role "
+                   "(carrier, camera...) is present. The sender of a green is always required.")
+@click.option("--speed", type=click.FloatRange(min=0.01), default=1.0, show_default=True,
+              help="With --bus on the simulator: simulated seconds per wall second.")
+@click.option("--empty-table", is_flag=True,
+              help="Simulator: start without the scene's bricks (a carrier delivers them).")
 def pick(hal_uri: str | None, camera_uri: str | None, table_path: str | None,
          scene_path: str | None, go: bool, config_path: str | None, log_path: str | None,
-         frames_dir: str | None, max_time: float) -> None:
+         frames_dir: str | None, max_time: float, bus_uri: str | None,
+         require: tuple[str, ...], speed: float, empty_table: bool) -> None:
     """Carry each brick to the drop-off tag of its colour once the semaphore is green."""
     import cv2
 
@@ -78,6 +93,10 @@ def pick(hal_uri: str | None, camera_uri: str | None, table_path: str | None,
     world = None
     if hal_uri is None:
         world = world_from_file(scene_path or BUNDLED_SCENE)
+        if empty_table:
+            from dataclasses import replace
+
+            world.scene = replace(world.scene, bricks=[])
         arm, camera = world.arm, world.camera
     else:
         if table_path is None:
@@ -87,6 +106,7 @@ def pick(hal_uri: str | None, camera_uri: str | None, table_path: str | None,
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
     sink = open(log_path, "w") if log_path else None  # noqa: SIM115 - closed below
+    bus = link = None
     try:
         first = camera.read()
         if first is None:
@@ -99,14 +119,28 @@ def pick(hal_uri: str | None, camera_uri: str | None, table_path: str | None,
                        f"{': ' + ev.reason if ev.reason else ''})", err=True)
 
         machine.on_transition(status)
-        machine.on_decision(lambda ev: ev.trigger == "skip" and click.echo(
-            f"{ev.t:8.2f} s  skipped a brick: {ev.reason}", err=True))
+        machine.on_decision(lambda ev: ev.trigger in ("skip", "presence-lost", "presence-back")
+                            and click.echo(f"{ev.t:8.2f} s  {ev.trigger}: {ev.reason}", err=True))
+        if bus_uri is not None:
+            from armsm.bus import open_bus
+            from armsm.bus.link import MachineLink, SimDock
+
+            bus = open_bus(bus_uri, role="arm")
+            link = MachineLink(machine, bus, require=require)
+            if world is not None:
+                SimDock(world, link)
         if go:
             machine.semaphore("green")
+        elif bus is not None:
+            click.echo(f"waiting for the semaphore on {bus_uri}", err=True)
         elif world is not None:
             click.echo("waiting for the semaphore (use --go to start)", err=True)
         start, frame, saved, cycle = arm.clock.now(), first, 0, False
+        wall0 = time.monotonic()
         while arm.clock.now() - start < max_time:
+            if link is not None:
+                due = wall0 + (arm.clock.now() - start) / speed if world is not None else 0.0
+                link.pump(max(0.0, due - time.monotonic()))
             before = machine.state
             machine.step(frame)
             if out is not None and frame is not None and (
@@ -119,12 +153,17 @@ def pick(hal_uri: str | None, camera_uri: str | None, table_path: str | None,
             frame = camera.read()
         summary = machine.summary()
         summary["time_s"] = round(arm.clock.now() - start, 2)
+        if link is not None:
+            link.publish_state()
+            summary["pause_reason"] = link.pause_reason
         if world is not None:
             summary["bricks_on_their_tags"] = _scored(world, machine)
         click.echo(json.dumps(summary))
         if machine.state == "stopped":
             raise click.exceptions.Exit(5)
     finally:
+        if bus is not None:
+            bus.close()
         if sink is not None:
             sink.close()
         camera.close()

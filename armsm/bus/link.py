@@ -1,0 +1,220 @@
+"""Adapters between the bus and the single-threaded machines, all driven from the caller's loop.
+
+``MachineLink(machine, bus)`` attaches to a ``PickAndPlace`` from outside, through its public
+API: each ``pump()`` (once per loop iteration) drains the bus and
+
+* applies the semaphore — edge-triggered: a repeated colour does nothing; the effective colour
+  is red while a required peer is missing (a role in ``require``, and the role of whoever sent
+  the last green), so when the carrier or a camera disappears the arm finishes its current
+  motion and pauses (the reason is logged as a ``presence-lost`` decision), and it resumes when
+  a peer of that role is back and the last semaphore is still green;
+* handles ``commands`` (``stop``; others go to the handlers in ``link.commands``, e.g.
+  ``SimDock.handle`` for ``deliver``);
+* publishes every transition and decision on ``events`` and the ``state`` on each transition
+  and every ``state_period_s`` (wall seconds).
+
+``publish_detections`` and ``DetectionFeed`` carry a camera process's ``VisionResult`` to arm
+processes (a feed made with ``link=`` gets them from that link's ``pump``); ``SimDock`` lets a
+carrier put bricks into a simulator's scene.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import replace
+from typing import Any
+
+from armsm.bus import Bus, Message, Presence
+
+log = logging.getLogger("armsm.bus")
+
+
+class MachineLink:
+    """A machine on the bus; see the module docstring. ``role`` is announced as present."""
+
+    def __init__(self, machine: Any, bus: Bus, *, require: Iterable[str] = (),
+                 role: str = "arm", state_period_s: float = 0.5) -> None:
+        self.machine, self.bus = machine, bus
+        self.require = set(require)
+        self.state_period_s = state_period_s
+        self.wanted = "red"  #: the last semaphore colour received
+        self.applied = "red"  #: the colour last given to the machine
+        self.green_role: str | None = None  #: role of the sender of the last green
+        self.green_sender: str | None = None
+        self.peers: dict[str, str] = {}  #: sender -> role of the peers present now
+        self.pause_reason = ""
+        self.commands: dict[str, Callable[[Message], None]] = {}
+        self.feed: DetectionFeed | None = None  #: gets the detections when set (``attach``)
+        self._last_state_t = 0.0
+        bus.subscribe("semaphore", "commands")
+        bus.watch_presence()
+        bus.announce(role)
+        machine.on_transition(self._on_event)
+        machine.on_decision(self._on_event)
+        self.publish_state()
+
+    # -- the loop ------------------------------------------------------------------------------
+    def pump(self, timeout: float = 0.0) -> int:
+        """Drain the bus (waiting up to ``timeout`` s for the first item) and act on it; returns
+        how many items were handled. Call it from the machine's thread only."""
+        items = self.bus.poll(timeout)
+        for item in items:
+            if isinstance(item, Presence):
+                self._presence(item)
+            elif item.topic == "semaphore":
+                self._semaphore(item)
+            elif item.topic == "commands":
+                self._command(item)
+            elif item.topic == "detections" and self.feed is not None:
+                self.feed.accept(item)
+        self._apply()
+        if time.time() - self._last_state_t >= self.state_period_s:
+            self.publish_state()
+        return len(items)
+
+    def missing(self) -> list[str]:
+        """Required roles with no peer present now."""
+        need = set(self.require)
+        if self.green_role is not None:
+            need.add(self.green_role)
+        have = set(self.peers.values())
+        return sorted(need - have)
+
+    def publish_state(self) -> None:
+        """Publish the machine's state and summary now."""
+        self._last_state_t = time.time()
+        self.bus.publish("state", {"state": self.machine.state,
+                                   "summary": _plain(self.machine.summary()),
+                                   "semaphore": self.applied, "missing": self.missing()})
+
+    # -- handlers ------------------------------------------------------------------------------
+    def _semaphore(self, msg: Message) -> None:
+        color = msg.body.get("color")
+        if color not in ("green", "red"):
+            log.warning("bus: ignored a semaphore from %s: colour %r", msg.sender, color)
+            return
+        self.wanted = color
+        if color == "green":
+            self.green_sender = msg.sender
+            self.green_role = self.peers.get(msg.sender)
+
+    def _presence(self, p: Presence) -> None:
+        if p.alive:
+            self.peers[p.sender] = p.role
+            if p.sender == self.green_sender:
+                self.green_role = p.role
+            log.info("bus: %s %s is present", p.role, p.sender)
+            return
+        if self.peers.pop(p.sender, None) is None:
+            return
+        log.info("bus: %s %s is gone", p.role, p.sender)
+        if p.role in self.missing() and self.wanted == "green":
+            self.pause_reason = f"{p.role} {p.sender} gone (liveliness lost)"
+            self.machine.decide("presence-lost", self.pause_reason + ": pausing after the "
+                                "current motion", role=p.role, sender=p.sender)
+
+    def _apply(self) -> None:
+        color = "green" if self.wanted == "green" and not self.missing() else "red"
+        if color == self.applied:
+            return
+        self.applied = color
+        if color == "green" and self.pause_reason:
+            self.machine.decide("presence-back", f"resuming: {self.pause_reason} before, "
+                                "now back")
+            self.pause_reason = ""
+        self.machine.semaphore(color)
+        self.publish_state()
+
+    def _command(self, msg: Message) -> None:
+        cmd = msg.body.get("cmd")
+        if cmd == "stop":
+            self.machine.stop(f"stop from {msg.sender}: {msg.body.get('reason', '')}".strip())
+        elif isinstance(cmd, str) and cmd in self.commands:
+            self.commands[cmd](msg)
+        else:
+            log.info("bus: ignored command %r from %s", cmd, msg.sender)
+
+    def _on_event(self, ev: Any) -> None:
+        self.bus.publish("events", ev.as_dict())
+        if ev.kind == "transition":
+            self.publish_state()
+
+
+class SimDock:
+    """The simulator's loading bay: a ``deliver`` command adds its bricks to ``world``'s scene
+    and is acknowledged by a ``delivery`` event (``data``: ``bricks``, ``ref`` = the command's
+    seq, ``to`` = its sender)."""
+
+    def __init__(self, world: Any, link: MachineLink) -> None:
+        self.world, self.link = world, link
+        link.commands["deliver"] = self.handle
+
+    def handle(self, msg: Message) -> None:
+        from vision.render import Brick
+
+        try:
+            new = [Brick(str(b["color"]), float(b["x_mm"]), float(b["y_mm"]),
+                         float(b.get("yaw_deg", 0.0))) for b in msg.body.get("bricks", [])]
+        except (KeyError, TypeError, ValueError) as exc:
+            log.warning("bus: ignored a bad deliver command from %s: %s", msg.sender, exc)
+            return
+        scene = self.world.scene
+        self.world.scene = replace(scene, bricks=list(scene.bricks) + new)
+        m = self.link.machine
+        self.link.bus.publish("events", {
+            "time": round(m.now, 6), "kind": "delivery", "from": m.state, "to": m.state,
+            "trigger": "delivered", "reason": f"{len(new)} bricks from {msg.sender}",
+            "data": {"bricks": len(new), "ref": msg.seq, "to": msg.sender}})
+
+
+def detections_body(result: Any) -> dict:
+    """The ``detections`` body of a ``vision.pipeline.VisionResult`` (pixels, px/s)."""
+    return {"frame_t": result.timestamp,
+            "tags": [{"id": _plain(d.id), "center": _plain(d.center),
+                      "corners": _plain(d.corners)} for d in result.detections],
+            "tracks": [{"id": _plain(t.tag_id), "serial": t.serial, "center": _plain(t.center),
+                        "velocity": _plain(t.velocity), "stationary": bool(t.stationary)}
+                       for t in result.tracks]}
+
+
+def publish_detections(bus: Bus, result: Any) -> int:
+    """Publish one camera step's detections; returns the message's seq."""
+    return bus.publish("detections", detections_body(result))
+
+
+class DetectionFeed:
+    """The consumer side: ``update()`` drains the bus and keeps the newest detections (older or
+    duplicated frames are dropped by the bus); ``latest`` is that body or None."""
+
+    def __init__(self, bus: Bus, link: MachineLink | None = None) -> None:
+        self.bus, self.link = bus, link
+        self.latest: dict | None = None
+        self.sender: str | None = None
+        self.received = 0
+        bus.subscribe("detections")
+        if link is not None:  # the link drains the bus and hands detections over
+            link.feed = self
+
+    def update(self, timeout: float = 0.0) -> dict | None:
+        """Drain the bus (only without a link) and return the newest detections body."""
+        if self.link is None:
+            for item in self.bus.poll(timeout):
+                if isinstance(item, Message) and item.topic == "detections":
+                    self.accept(item)
+        return self.latest
+
+    def accept(self, msg: Message) -> None:
+        """Keep ``msg``'s body if it is a detections body."""
+        if not isinstance(msg.body.get("tags"), list):
+            log.warning("bus: ignored detections from %s without tags", msg.sender)
+            return
+        self.latest, self.sender = msg.body, msg.sender
+        self.received += 1
+
+
+def _plain(value: Any) -> Any:
+    from armsm.core import _jsonable
+
+    return _jsonable(value)

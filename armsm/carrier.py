@@ -1,0 +1,134 @@
+"""The carrier (seed 001's robotic car, played there by a person): a bus agent that brings
+bricks to the arm, turns the semaphore green, waits for the arm to finish and leaves.
+
+    arriving ──arm present, state known──▶ delivering ──delivery acknowledged──▶ green
+       │ arm already busy (paused/executing: we are back after a restart) ──────────▲
+    green ──arm back in waiting──▶ leaving (red) ──▶ gone       arm stopped / timeouts ─▶ failed
+
+Delivery is a ``deliver`` command (the simulator's ``SimDock`` adds the bricks to its scene and
+acknowledges); the semaphore colour is re-published every ``repeat_s`` seconds for late joiners
+(the arm acts on changes only). The carrier announces itself as role ``carrier``: when it dies,
+the arm pauses after its current motion. All times are wall-clock seconds.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from armsm.bus import Bus, Message, Presence
+
+log = logging.getLogger("armsm.carrier")
+
+BUSY = ("perceiving", "planning", "paused", "executing", "done", "homing")
+
+
+def cargo_from_scene(path: str | Path) -> list[dict]:
+    """The bricks of a scene file as ``deliver`` command entries (mm, deg)."""
+    from hal.simcam import load_scene_file
+
+    doc = load_scene_file(path)
+    return [{"color": b["color"], "x_mm": float(b["x_mm"]), "y_mm": float(b["y_mm"]),
+             "yaw_deg": float(b.get("yaw_deg", 0.0))} for b in doc.get("bricks", [])]
+
+
+class Carrier:
+    """The agent; drive it with ``run()`` or ``step()`` in a loop (see the module docstring)."""
+
+    def __init__(self, bus: Bus, cargo: list[dict], *, wait_arm_s: float = 30.0,
+                 ack_s: float = 10.0, job_s: float = 600.0, repeat_s: float = 1.0,
+                 on_phase: Callable[[str, str], None] | None = None) -> None:
+        self.bus, self.cargo = bus, cargo
+        self.wait_arm_s, self.ack_s, self.job_s, self.repeat_s = wait_arm_s, ack_s, job_s, repeat_s
+        self.on_phase = on_phase
+        self.phase, self.reason = "arriving", ""
+        self.arms: set[str] = set()
+        self.arm_state: str | None = None
+        self.color = "red"
+        self._deliver_seq = 0
+        self._since = time.monotonic()
+        self._sent_color_t = 0.0
+        bus.subscribe("state", "events")
+        bus.watch_presence()
+        bus.announce("carrier")
+
+    def _go(self, phase: str, reason: str) -> None:
+        self.phase, self.reason, self._since = phase, reason, time.monotonic()
+        log.info("carrier: %s (%s)", phase, reason)
+        if self.on_phase is not None:
+            self.on_phase(phase, reason)
+
+    def _semaphore(self, color: str, reason: str) -> None:
+        self.color = color
+        self._sent_color_t = time.monotonic()
+        self.bus.publish("semaphore", {"color": color, "reason": reason})
+
+    def step(self, timeout: float = 0.05) -> str:
+        """Handle what arrived (waiting up to ``timeout`` s) and move on; returns the phase."""
+        for item in self.bus.poll(timeout):
+            if isinstance(item, Presence):
+                if item.role == "arm":
+                    (self.arms.add if item.alive else self.arms.discard)(item.sender)
+            else:
+                self._message(item)
+        waited = time.monotonic() - self._since
+        if self.phase == "arriving":
+            if self.arms and self.arm_state is not None:
+                if self.arm_state.split("_")[0] in BUSY:
+                    self._semaphore("green", "carrier back: bricks already in place")
+                    self._go("green", f"arm is {self.arm_state}: resuming")
+                else:
+                    self._deliver_seq = self.bus.publish("commands", {"cmd": "deliver",
+                                                                      "bricks": self.cargo})
+                    self._go("delivering", f"{len(self.cargo)} bricks")
+            elif waited > self.wait_arm_s:
+                self._go("failed", f"no arm in {self.wait_arm_s:g} s")
+        elif self.phase == "delivering" and waited > self.ack_s:
+            self._go("failed", f"delivery not acknowledged in {self.ack_s:g} s")
+        elif self.phase == "green" and waited > self.job_s:
+            self._go("failed", f"arm not done in {self.job_s:g} s")
+        if self.phase in ("green", "leaving") and (
+                time.monotonic() - self._sent_color_t >= self.repeat_s):
+            self._semaphore(self.color, "repeat")
+        return self.phase
+
+    def _message(self, msg: Message) -> None:
+        b = msg.body
+        if msg.topic == "state" and isinstance(b.get("state"), str):
+            self.arm_state = b["state"]
+        elif msg.topic != "events":
+            return
+        elif (b.get("kind") == "delivery" and self.phase == "delivering"
+              and isinstance(b.get("data"), dict) and b["data"].get("to") == self.bus.sender
+              and b["data"].get("ref") == self._deliver_seq):
+            self._semaphore("green", "bricks delivered")
+            self._go("green", "delivery acknowledged")
+        elif b.get("kind") == "transition" and self.phase == "green":
+            if b.get("to") == "stopped":
+                self._go("failed", f"arm stopped: {b.get('reason', '')}")
+            elif b.get("to") == "waiting" and b.get("from") != "waiting":
+                self._semaphore("red", "carrier leaving")
+                self._go("leaving", f"arm done ({b.get('reason', '')})")
+
+    def run(self, timeout_s: float = 900.0) -> str:
+        """Step until ``gone`` or ``failed`` (or ``timeout_s`` wall seconds); returns the
+        phase."""
+        end = time.monotonic() + timeout_s
+        while self.phase not in ("gone", "failed"):
+            if time.monotonic() > end:
+                self._go("failed", f"gave up after {timeout_s:g} s")
+                break
+            self.step()
+            if self.phase == "leaving" and time.monotonic() - self._since > 0.2:
+                self.bus.withdraw("carrier")  # after the red has had time to arrive
+                self._go("gone", "left the cell")
+        return self.phase
+
+
+def describe(carrier: Carrier) -> dict[str, Any]:
+    """A JSON-able summary of the carrier's run."""
+    return {"phase": carrier.phase, "reason": carrier.reason, "bricks": len(carrier.cargo),
+            "arm_state": carrier.arm_state}

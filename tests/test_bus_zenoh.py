@@ -1,0 +1,119 @@
+"""The zenoh bus across processes on loopback: the arm and the carrier each in their own process
+and zenoh session (``python -m cli.main``), ports chosen free at test time, every process killed
+at the end. Skipped when eclipse-zenoh is not installed."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("zenoh", reason="eclipse-zenoh is not installed (pip install armsm[zenoh])")
+
+from armsm.bus import Message, open_bus  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def cell():
+    """(arm URI, peer URI) of a fresh cell on a free loopback port."""
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    name = f"t{port}"
+    return f"zenoh://{name}?listen={ep}&connect={ep}", f"zenoh://{name}?connect={ep}"
+
+
+@pytest.fixture
+def procs():
+    started: list[subprocess.Popen] = []
+
+    def start(*args: str) -> subprocess.Popen:
+        p = subprocess.Popen([sys.executable, "-m", "cli.main", *args], cwd=ROOT,
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                             env={**os.environ, "PYTHONPATH": str(ROOT)})
+        started.append(p)
+        return p
+
+    yield start
+    for p in started:
+        if p.poll() is None:
+            p.kill()
+        p.communicate(timeout=10)
+
+
+def last_json(p: subprocess.Popen, timeout: float) -> dict:
+    out, err = p.communicate(timeout=timeout)
+    lines = [ln for ln in out.splitlines() if ln.startswith("{")]
+    assert lines, f"exit {p.returncode}; stderr:\n{err[-3000:]}"
+    return json.loads(lines[-1])
+
+
+def test_two_sessions_in_one_process_see_each_other(cell):
+    arm_uri, peer_uri = cell
+    with open_bus(arm_uri, role="arm") as a, open_bus(peer_uri, role="carrier") as c:
+        a.subscribe("semaphore")
+        a.watch_presence()
+        c.announce()
+        deadline, seen = time.monotonic() + 10, []
+        while time.monotonic() < deadline and not any(isinstance(x, Message) for x in seen):
+            c.publish("semaphore", {"color": "green"})
+            seen += a.poll(0.2)
+        assert any(getattr(x, "role", None) == "carrier" for x in seen)
+        msgs = [x for x in seen if isinstance(x, Message)]
+        assert msgs[0].body == {"color": "green"} and msgs[0].sender == c.sender
+
+
+def test_seed_scenario_arm_and_carrier_processes(cell, procs):
+    arm_uri, peer_uri = cell
+    arm = procs("pick", "--bus", arm_uri, "--empty-table", "--speed", "20", "--max-time", "600")
+    car = procs("carrier", "--bus", peer_uri, "--wait-arm", "20", "--max-time", "40")
+    carrier = last_json(car, 45)
+    summary = last_json(arm, 20)
+    assert carrier["phase"] == "gone", carrier
+    assert summary["placed"] == 3 and summary["bricks_on_their_tags"] == 3, summary
+
+
+def test_killed_carrier_pauses_the_arm_after_its_motion_and_a_new_one_resumes(cell, procs):
+    arm_uri, peer_uri = cell
+    arm = procs("pick", "--bus", arm_uri, "--empty-table", "--speed", "2", "--max-time", "600")
+    events: list[dict] = []
+    with open_bus(peer_uri, role="test") as watch:
+        watch.subscribe("events")
+
+        def wait_for(pred, timeout):
+            end = time.monotonic() + timeout
+            while time.monotonic() < end:
+                for x in watch.poll(0.1):
+                    if isinstance(x, Message):
+                        events.append(x.body)
+                        if pred(x.body):
+                            return x.body
+                assert arm.poll() is None, arm.communicate()[1][-3000:]
+            raise AssertionError(f"timed out; events: {[e.get('trigger') for e in events]}")
+
+        car = procs("carrier", "--bus", peer_uri, "--wait-arm", "20")
+        wait_for(lambda e: e.get("trigger") == "next_grip", 30)  # mid-plan
+        car.send_signal(signal.SIGKILL)
+        lost = wait_for(lambda e: e.get("trigger") == "presence-lost", 10)
+        pause = wait_for(lambda e: e.get("trigger") == "pause", 10)
+        assert "carrier" in lost["reason"] and "gone" in lost["reason"]
+        assert pause["from"].startswith("executing") and pause["to"] == "paused"
+        assert not any(e.get("trigger") == "fault" for e in events)
+        car2 = procs("carrier", "--bus", peer_uri, "--wait-arm", "20", "--max-time", "40")
+        assert last_json(car2, 45)["phase"] == "gone"
+    summary = last_json(arm, 20)
+    assert summary["placed"] == 3 and summary["bricks_on_their_tags"] == 3, summary
