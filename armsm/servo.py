@@ -12,12 +12,19 @@ the posture where tracking started (``JointMapping.joints(anchor, out_x, out_y)`
 times ``out_scale`` is the change from the anchor, so the arm starts where it is, not at the
 vendor's fixed bases. Gains are per second (``PidGains.per_frame`` converts the vendor's
 per-frame numbers at a frame rate), so a dropped frame does not change the loop gain.
+
+The vendor PID is in effect an integral controller (~0.3 deg/s per px): slow (time constant
+~0.4 s) and it trails a moving tag by v / Ki. ``image_jacobian`` + ``centring_step`` are the
+faster law the machine uses by default: the pixel error of the located tag point is turned into
+the servo change that centres it (first order, from the numerical image Jacobian at the joints
+the arm has now), rate-limited per command; the servos' own motion time then does the
+smoothing (see ``armsm.track``).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 
@@ -153,3 +160,44 @@ def wrist_from_corners(corners: Sequence[Sequence[float]], center: Sequence[floa
     c = abs(a) - fold_deg if abs(a) > 90 else abs(a)
     s5 = gain * c
     return s5 - wrap_by_deg if s5 > wrap_above_deg else s5
+
+
+def image_jacobian(project: Callable[[Sequence[float]], Sequence[float]],
+                   joints: Sequence[float], mapping: JointMapping, h_deg: float = 0.5, *,
+                   central: bool = False) -> list[list[float]]:
+    """2 x 2 image Jacobian d(u, v)/d(a, s) (px/deg) of a fixed arm-frame point, by forward
+    (or ``central``) differences: ``project(joints)`` gives the point's pixel; ``a`` moves
+    servo 1, ``s`` moves servos 2-4 coupled as ``mapping`` couples them (s, s / servo3_div,
+    s / servo4_div). Forward differences cost 3 projections (FK) and are accurate to a few %
+    at 0.5 deg, plenty for a servo gain."""
+    def shifted(da: float, ds: float) -> Sequence[float]:
+        q = [float(v) for v in joints]
+        q[0] += da
+        q[1] += ds
+        q[2] += ds / mapping.servo3_div
+        q[3] += ds / mapping.servo4_div
+        return project(q)
+
+    cols = []
+    base = None if central else project([float(v) for v in joints])
+    for da, ds in ((h_deg, 0.0), (0.0, h_deg)):
+        p = shifted(da, ds)
+        m, h = (shifted(-da, -ds), 2 * h_deg) if central else (base, h_deg)
+        cols.append(((p[0] - m[0]) / h, (p[1] - m[1]) / h))
+    return [[cols[0][0], cols[1][0]], [cols[0][1], cols[1][1]]]
+
+
+def centring_step(error: Sequence[float], jacobian: Sequence[Sequence[float]], *,
+                  gain: float = 1.0, max_step_deg: float = 6.0) -> tuple[float, float] | None:
+    """(a, s) degrees that move the pixel error ``error`` (u, v px) to zero to first order
+    (``-gain * J^-1 error``), each clamped to +-``max_step_deg`` (a rate limit: at most that
+    much per command); None when J is singular."""
+    (a, b), (c, d) = jacobian
+    det = a * d - b * c
+    if not math.isfinite(det) or abs(det) < 1e-9:
+        return None
+    ex, ey = float(error[0]), float(error[1])
+    da = -gain * (d * ex - b * ey) / det
+    ds = -gain * (-c * ex + a * ey) / det
+    lim = max_step_deg
+    return max(-lim, min(lim, da)), max(-lim, min(lim, ds))

@@ -14,24 +14,45 @@ grasps it, places it, and returns to the recognition posture.
     fault (any state): halt, clear alarms, ``recover`` to returning (then idle); a fault while
     returning, or an arm that stops answering: stopped.
 
-Visual servo: every frame while searching/tracking/settling/validating the frame goes through
-``VisionStep`` (detect, Kalman-track, depth under the track); the lowest-id confirmed track is
-followed (and kept while it lives). Two PIDs (``armsm.servo``) on the *track's* centre error
-drive servo 1 (x) and servos 2-4 coupled (y), anchored at the posture where tracking began.
+Every frame while searching/tracking/settling/validating goes through ``VisionStep`` (detect,
+Kalman-track, depth under the track); the lowest-id confirmed track is followed (and kept while
+it lives). When the tag is detected in a frame it is *located in the arm frame*: the raw
+detection centre + the depth under the track -> camera point (intrinsics) -> arm frame with FK
+of the joints the arm **has** at that frame (``arm.joints()``, read back; the commanded ones lag
+the arm by the servos' motion time) and the hand-eye transform.
 
-The grasp decision is not a frame count. ``centred``: the track is confirmed, stationary in the
-image (``TagTrack.is_stationary``) and within ``centre_tol_px``. In ``settling`` the machine
-keeps servoing and locates the tag in the arm frame every frame (pixel + depth -> camera point ->
-arm frame with FK of the commanded joints and the hand-eye transform); after ``settle_s`` it
-fits the tag's arm-frame velocity and requires it below ``still_mm_s``, and the image error must
-have stayed within tolerance the whole time (a tag the arm follows perfectly is still in the
-image: only the arm-frame check sees it move). ``validating`` re-checks centring and image
-stationarity on the next frame, then depth (valid), the distance gate
-(``distance_mm``, exclusive; else "too far or too close"), the wrist angle from the corners, and
-IK; any refusal goes back to tracking with its reason and holds off for ``retry_s`` unless the
-tag moves by ``retry_move_mm``. Tag lost in tracking/settling/validating: searching (during
-grasping/placing the motion goes on). Units: mm, degrees, seconds, pixels; the arm frame is the
-DOFBOT's (+y front).
+Visual servo (``servo="jacobian"``, default): the located point, led by its arm-frame velocity
+over the newest ``lead_frames`` points times ``servo_lead_s`` (feed-forward), is projected at
+the read-back joints; the pixel error through the inverse numerical image Jacobian (servo 1 and
+servos 2-4 coupled as the vendor couples them) gives the servo change that centres it, clamped
+to ``max_step_deg`` per command and ``max_travel_deg`` from the posture where tracking began,
+added to the read-back joints. Error within the PID deadband: nothing is sent. ``servo="pid"``
+is the vendor's two PIDs on the track's centre error (``armsm.servo``), kept for comparison.
+
+The grasp decision is not a frame count and does not wait for the servo. The located points of
+the last ``settle_s`` (one track) are fitted with a line against time (``fit_motion``): the
+tag's arm-frame velocity, split into across the view (from the pixels, precise) and along it
+(from the depth, coarse), each with an upper confidence bound (speed + ``still_sigmas`` std, the
+std from the fit residuals, floored by ``lateral_sigma_floor_mm``/``depth_sigma_floor_mm``), and
+a change test on the newest frames (a creep that began a few frames ago). ``still``: both bounds
+under ``still_mm_s``/``still_axial_mm_s`` and the change test passed. A tag the arm follows
+perfectly is still in the image; only this arm-frame estimate sees it move, and the camera's own
+motion is in it through FK, so the arm need not have settled.
+
+``centred`` (tracking -> settling): the track within ``decide_tol_px`` of the image centre. The
+grasp point comes from pixel + depth + FK, not from the tag being at the centre (the seed centred
+to 2 px because it had no such computation), so the tolerance is only what the geometry needs:
+the whole block (40 mm: 60-110 px at 180-300 mm, more closer) stays well inside the 640 x 480
+frame, so corners, wrist angle and the depth window under the centre are whole, and the point
+stays near the optical axis where the undistorted intrinsics used by ``locate`` are accurate.
+``still`` (settling -> validating) as above. ``validating`` (next frame) re-checks the
+tolerance and stillness, then depth (valid), the distance gate (``distance_mm``, exclusive;
+else "too far or too close"), the wrist angle from the corners, and IK; the grasp target is the
+fitted arm-frame point at this frame (its depth averaged over the window). No depth for
+``settle_s``: ``still`` too, and validating refuses it. Any refusal goes back to tracking with
+its reason and holds off for ``retry_s`` unless the tag moves by ``retry_move_mm``. Tag lost in
+tracking/settling/validating: searching (during grasping/placing the motion goes on). Units:
+mm, degrees, seconds, pixels; the arm frame is the DOFBOT's (+y front).
 """
 
 from __future__ import annotations
@@ -43,7 +64,15 @@ from typing import Any, ClassVar
 import numpy as np
 
 from armsm.core import EventLog, MachineBase
-from armsm.servo import JointMapping, Pid, PidGains, pixel_error, wrist_from_corners
+from armsm.servo import (
+    JointMapping,
+    Pid,
+    PidGains,
+    centring_step,
+    image_jacobian,
+    pixel_error,
+    wrist_from_corners,
+)
 from hal.arm import Arm, Motion
 from hal.clock import Clock
 from hal.dofbot.kinematics import DofbotKinematics, hand_eye_matrix
@@ -59,24 +88,46 @@ class TrackConfig:
     """Everything the track-and-grasp machine needs besides the arm; ``from_preset`` fills it
     with the seed's numbers (``hal.dofbot.preset``).
 
-    Centring: ``image_centre_px`` target (u, v), ``centre_tol_px`` (S: 2). Settling:
-    ``settle_s`` (the tag and the arm still this long), ``still_mm_s`` (arm-frame speed limit),
-    ``min_depth_frames`` (frames with valid depth needed to judge it). Servo: ``pid_x``,
-    ``pid_y``, ``mapping``, ``min_step_deg`` (smaller changes are not sent). Grasp: intrinsics
+    Centring: ``image_centre_px`` target (u, v); ``centre_tol_px`` (S: 2; the PID deadband's
+    upper bound, and the counting rule's tolerance); ``decide_tol_px``: how far off centre a
+    decision may still be taken (see the module doc). Stillness: ``settle_s`` (the fit window,
+    s), ``min_depth_frames`` (located frames needed in it), ``still_mm_s`` (bound on the speed
+    across the view, mm/s), ``still_axial_mm_s`` (along it: the depth comes in 1 mm steps, so a
+    0.3 s window can certify only a few mm/s there; a tag on the table cannot move without
+    moving across the view too), ``still_sigmas`` (the bounds' width), floors of the
+    per-frame position noise ``lateral_sigma_floor_mm``/``depth_sigma_floor_mm``. Servo:
+    ``servo`` ("jacobian" or the vendor "pid"), ``servo_gain`` (fraction of the centring move
+    sent; the servos' own motion time smooths it), ``servo_lead_s``/``lead_frames``
+    (feed-forward), ``max_step_deg`` (per command), ``max_travel_deg`` (from the anchor),
+    ``servo_depth_mm`` (assumed before any depth), ``pid_x``, ``pid_y``, ``mapping``,
+    ``min_step_deg`` (smaller changes are not sent). Grasp: intrinsics
     ``camera`` (fx, fy, cx, cy px), hand-eye ``hand_eye_rx_deg``/``hand_eye_t_mm``,
     ``offset_mm`` added to the arm-frame point, z correction ``(hypot(x, y) - z_ref_radius_mm) *
     z_gain``, ``grasp_below_top_mm`` (the grasp point below the tag's face), ``distance_mm``
     gate, ``servo4_cap``, ``wrist`` ("seed": servo 5 from the corners, S; "fixed": ``servo5``).
     Postures are six servo angles. ``tag_lost_s``: no track this long -> searching;
     ``camera_timeout_s``: no frame this long while looking -> fault; ``motion_margin_s``: a
-    motion may take its expected time plus this; ``require_stationary``: also require the
-    track to be stationary in the image (off only to compare with the seed's counting rule)."""
+    motion may take its expected time plus this; ``require_stationary``: require the arm-frame
+    stillness (off only for the benchmark's counting rule)."""
 
     image_centre_px: tuple[float, float] = (320.0, 240.0)
     centre_tol_px: float = 2.0
+    decide_tol_px: float = 40.0
     settle_s: float = 0.3
     still_mm_s: float = 1.0
-    min_depth_frames: int = 3
+    still_axial_mm_s: float = 6.0
+    still_sigmas: float = 3.0
+    lateral_sigma_floor_mm: float = 0.05
+    depth_sigma_floor_mm: float = 0.3
+    min_depth_frames: int = 8
+    confirm_frames: int = 2
+    servo: str = "jacobian"
+    servo_gain: float = 1.0
+    servo_lead_s: float = 0.1
+    lead_frames: int = 4
+    max_step_deg: float = 6.0
+    max_travel_deg: float = 60.0
+    servo_depth_mm: float = 250.0
     pid_x: PidGains = field(default_factory=lambda: PidGains.per_frame(
         0.25, 0.1, 0.05, 30.0, deadband_px=1.0))
     pid_y: PidGains = field(default_factory=lambda: PidGains.per_frame(
@@ -117,14 +168,16 @@ class TrackConfig:
     timeouts: dict[str, float] = field(default_factory=lambda: {"validating": 2.0})
 
     def __post_init__(self) -> None:
+        if self.servo not in ("jacobian", "pid"):
+            raise ValueError(f"servo must be 'jacobian' or 'pid', got {self.servo!r}")
         if self.wrist not in ("seed", "fixed"):
             raise ValueError(f"wrist must be 'seed' or 'fixed', got {self.wrist!r}")
         lo, hi = self.distance_mm
         if not 0 <= lo < hi:
             raise ValueError(f"distance_mm must be (min, max) with 0 <= min < max, got "
                              f"{self.distance_mm!r}")
-        for name in ("centre_tol_px", "settle_s", "still_mm_s", "tag_lost_s",
-                     "camera_timeout_s"):
+        for name in ("centre_tol_px", "decide_tol_px", "settle_s", "still_mm_s",
+                     "still_axial_mm_s", "still_sigmas", "tag_lost_s", "camera_timeout_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
 
@@ -185,20 +238,125 @@ class GraspTarget:
                 "distance_mm": round(self.distance_mm, 2)}
 
 
-def locate(config: TrackConfig, kin: DofbotKinematics, joints, pixel, depth_mm: float
-           ) -> GraspTarget:
+def locate(config: TrackConfig, kin: DofbotKinematics, joints, pixel, depth_mm: float,
+           camera: np.ndarray | None = None) -> GraspTarget:
     """Pixel + depth (mm along the optical axis) -> camera point (intrinsics) -> arm frame (FK
-    of ``joints`` and the hand-eye transform) -> grasp point (offsets, z correction)."""
+    of ``joints`` and the hand-eye transform; or the 4x4 ``camera`` pose when given) -> grasp
+    point (offsets, z correction)."""
     fx, fy, cx, cy = config.camera
     u, v = float(pixel[0]), float(pixel[1])
     z = float(depth_mm)
     pc = np.array([(u - cx) / fx * z, (v - cy) / fy * z, z, 1.0])
-    cam = kin.camera_matrix(joints, hand_eye_matrix(config.hand_eye_rx_deg, config.hand_eye_t_mm))
+    cam = camera if camera is not None else kin.camera_matrix(
+        joints, hand_eye_matrix(config.hand_eye_rx_deg, config.hand_eye_t_mm))
     pa = (cam @ pc)[:3]
+    return grasp_at(config, (u, v), z, pc[:3], pa)
+
+
+def grasp_at(config: TrackConfig, pixel, depth_mm: float, camera_mm, arm_mm) -> GraspTarget:
+    """The grasp target for the arm-frame point ``arm_mm`` (offsets, z correction)."""
+    pa = np.asarray(arm_mm, float)
     x, y, zz = (pa + np.asarray(config.offset_mm, float)).tolist()
     dist = math.hypot(x, y)
     zz = zz + (dist - config.z_ref_radius_mm) * config.z_gain - config.grasp_below_top_mm
-    return GraspTarget((u, v), z, tuple(pc[:3].tolist()), tuple(pa.tolist()), (x, y, zz), dist)
+    return GraspTarget((float(pixel[0]), float(pixel[1])), float(depth_mm),
+                       tuple(float(c) for c in camera_mm[:3]), tuple(pa.tolist()), (x, y, zz),
+                       dist)
+
+
+@dataclass(frozen=True)
+class ArmMotion:
+    """The tag's motion in the arm frame over the stillness window: least-squares line fit of
+    the located points (mm) against time (s). ``point``: fitted position at the latest frame;
+    ``velocity`` (mm/s, 3); ``lateral``/``axial``: speed across / along the camera's optical
+    axis (mm/s); ``lateral_sigma``/``axial_sigma``: std of those (mm/s) from the fit residuals
+    (floored by the configured measurement noise); ``lateral_ucb``/``axial_ucb``: speed +
+    ``still_sigmas`` * std, the upper confidence bounds the decision uses; ``n`` frames over
+    ``span_s``; ``recent_ok``: the newest frames agree with the line through the earlier ones
+    (``_recent_ok``)."""
+
+    point: tuple[float, float, float]
+    velocity: tuple[float, float, float]
+    lateral: float
+    axial: float
+    lateral_sigma: float
+    axial_sigma: float
+    lateral_ucb: float
+    axial_ucb: float
+    n: int
+    span_s: float
+    recent_ok: bool = True
+
+    def still(self, config: TrackConfig) -> bool:
+        return (self.lateral_ucb < config.still_mm_s and self.axial_ucb < config.still_axial_mm_s
+                and self.recent_ok)
+
+    def describe(self) -> str:
+        return (f"{self.lateral:.2f} mm/s across (bound {self.lateral_ucb:.2f}), "
+                f"{self.axial:.2f} mm/s along the view (bound {self.axial_ucb:.2f}) over "
+                f"{self.n} frames")
+
+
+def fit_motion(config: TrackConfig, times, points, axis) -> ArmMotion | None:
+    """``ArmMotion`` from arm-frame points (N x 3 mm) at ``times`` (s) with the camera's optical
+    axis ``axis`` (unit, arm frame) at the latest one; None: fewer than ``min_depth_frames``
+    points or a span under 80 % of ``settle_s``."""
+    n = len(times)
+    if n < max(3, config.min_depth_frames):
+        return None
+    t = np.asarray(times, float)
+    span = float(t[-1] - t[0])
+    if span < 0.8 * config.settle_s:
+        return None
+    p = np.asarray(points, float)
+    a = np.asarray(axis, float)
+    tc = t - t.mean()
+    den = float(tc @ tc)
+    pm = p.mean(axis=0)
+    vel = (tc @ (p - pm)) / den
+    res = p - pm - np.outer(tc, vel)
+    r_ax = res @ a
+    r_lat = res - np.outer(r_ax, a)
+    dof = n - 2
+    s_ax = max(config.depth_sigma_floor_mm, math.sqrt(float(r_ax @ r_ax) / dof))
+    s_lat = max(config.lateral_sigma_floor_mm,
+                math.sqrt(float(np.sum(r_lat * r_lat)) / (2 * dof)))
+    v_ax = float(vel @ a)
+    v_lat = float(np.linalg.norm(vel - v_ax * a))
+    k = config.still_sigmas / math.sqrt(den)
+    point = pm + vel * (t[-1] - t.mean())
+    return ArmMotion(tuple(point.tolist()), tuple(vel.tolist()), v_lat, abs(v_ax),
+                     s_lat / math.sqrt(den), s_ax / math.sqrt(den), v_lat + k * s_lat,
+                     abs(v_ax) + k * s_ax, n, span, _recent_ok(config, t, p, a))
+
+
+def _recent_ok(config: TrackConfig, t: np.ndarray, p: np.ndarray, a: np.ndarray,
+               m: int = 3) -> bool:
+    """Change test: the mean of the newest ``m`` points must sit where the earlier ones sat
+    (their mean; the residual noise of a line through them, floored, gives the std), within
+    ``still_sigmas`` std, across and along the view apart. The line fit over the whole window
+    dilutes a creep that began a few frames ago; this does not."""
+    if len(t) < m + 4:
+        return True
+    t0, p0, p1 = t[:-m], p[:-m], p[-m:]
+    tm = t0.mean()
+    tc = t0 - tm
+    den = float(tc @ tc)
+    pm = p0.mean(axis=0)
+    vel = (tc @ (p0 - pm)) / den
+    res = p0 - pm - np.outer(tc, vel)
+    dof = len(t0) - 2
+    r_ax = res @ a
+    s_ax = max(config.depth_sigma_floor_mm, math.sqrt(float(r_ax @ r_ax) / dof))
+    r_lat = res - np.outer(r_ax, a)
+    s_lat = max(config.lateral_sigma_floor_mm,
+                math.sqrt(float(np.sum(r_lat * r_lat)) / (2 * dof)))
+    d = p1.mean(axis=0) - pm  # "still" predicts the newest points where the earlier ones sat
+    scale = math.sqrt(1.0 / m + 1.0 / len(t0))
+    d_ax = float(d @ a)
+    d_lat = float(np.linalg.norm(d - d_ax * a))
+    k = config.still_sigmas
+    return d_lat < k * s_lat * scale and abs(d_ax) < k * s_ax * scale
 
 
 class TrackAndGrasp(MachineBase):
@@ -277,9 +435,19 @@ class TrackAndGrasp(MachineBase):
         self._seen_t = self.now
         self._corners: dict[Any, tuple] = {}
         self._window: list[tuple[float, tuple[float, float, float]]] = []
-        self._depth_frames = 0
         self._refused: tuple[float, tuple[float, float, float] | None] | None = None
         self._servo_t: float | None = None
+        self._hand_eye = hand_eye_matrix(self.config.hand_eye_rx_deg, self.config.hand_eye_t_mm)
+        self._q: tuple[float, ...] | None = None        # joints read back at this frame
+        self._cam: np.ndarray | None = None              # camera pose at this frame
+        self._pixel: tuple[float, float] | None = None   # raw detection centre this frame
+        self._point: GraspTarget | None = None           # the tag located this frame
+        self._serial: Any = None
+        self._motion: ArmMotion | None = None
+        self._last_depth = self.config.servo_depth_mm
+        self._depth_t = -math.inf
+        self._gated: tuple[float, float] | None = None
+        self._confirmed = 0
 
     # -- public control ----------------------------------------------------------------------
     def go(self) -> None:
@@ -301,7 +469,8 @@ class TrackAndGrasp(MachineBase):
     # -- looking: vision every frame ---------------------------------------------------------
     def _see(self) -> bool:
         """Run vision on this frame; False when there was none (camera timeout -> fault).
-        Sets ``self.track`` (the followed tag's track or None)."""
+        Sets ``self.track`` (the followed tag's track or None) and, when the tag was detected in
+        this frame, locates it in the arm frame (``_observe``)."""
         f = self.frame
         if f is None:
             if self.now - self._last_frame_t > self.config.camera_timeout_s:
@@ -314,18 +483,62 @@ class TrackAndGrasp(MachineBase):
             return False  # a repeated or out-of-order frame: nothing new
         self._last_vision_t = t
         self.result = res = self.vision.step(f.image, t, getattr(f, "depth", None))
+        self._pixel = None
         for d in res.detections:
             self._corners[d.id] = (d.corners, d.center)
         tracks = {tr.tag_id: tr for tr in res.tracks}
         if self.target_id not in tracks:
             self.target_id = min(tracks) if tracks else None
         self.track = tracks.get(self.target_id)
+        det = next((d for d in res.detections if d.id == self.target_id), None)
+        self._gated = None
         if self.track is not None and self.track.missed > 0:
-            self.track = None  # coasting on its prediction: not seen in this frame
+            # coasting on its prediction: not seen in this frame. A detection the tracker gated
+            # out (its model has the camera still; the arm's own moves break that) still steers
+            # the servo, but nothing is judged from it
+            if det is not None:
+                self._gated = tuple(det.center)
+            self.track = None
         if self.track is not None:
             self._seen_t = self.now
-            self.error_px = pixel_error(self.track.center, self.config.image_centre_px)
+            self._pixel = tuple(det.center) if det is not None else tuple(self.track.center)
+            # the error is the detection's: the track's filtered centre lags the image motion
+            # that the arm itself causes
+            self.error_px = pixel_error(self._pixel, self.config.image_centre_px)
+            self._observe(t)
+        elif self._gated is not None and self.state in self._LOOKING:
+            self._pixel = self._gated
+            self.error_px = pixel_error(self._pixel, self.config.image_centre_px)
+            self._q = tuple(float(v) for v in self.arm.joints())
+            self._cam = self.kin.camera_matrix(self._q, self._hand_eye)
+            self._point, self._motion = None, None
+            self._servo()
         return True
+
+    def _observe(self, t: float) -> None:
+        """Locate the tag in the arm frame at this frame: the raw detection centre, the depth
+        under the track and FK of the joints the arm *has* now (read back, not commanded: the
+        servos lag their commands), and add it to the stillness window (the last ``settle_s``;
+        a new track serial starts a new window)."""
+        tr = self.track
+        self._q = tuple(float(v) for v in self.arm.joints())
+        self._cam = self.kin.camera_matrix(self._q, self._hand_eye)
+        if tr.serial != self._serial:
+            self._serial = tr.serial
+            self._window = []
+        self._point = None
+        if tr.depth is not None and tr.depth.valid:
+            self._last_depth = float(tr.depth.mm)
+            self._depth_t = t
+            self._point = locate(self.config, self.kin, self._q, self._pixel, tr.depth.mm,
+                                 camera=self._cam)
+            self._window.append((t, self._point.arm_mm))
+        horizon = t - self.config.settle_s - 1e-6
+        while self._window and self._window[0][0] < horizon:
+            self._window.pop(0)
+        self._motion = fit_motion(self.config, [w[0] for w in self._window],
+                                  [w[1] for w in self._window], self._cam[:3, 2]) \
+            if self._point is not None else None
 
     def _lost(self) -> bool:
         """True (and ``lost`` fired) when the tag has not been seen for ``tag_lost_s`` (a track
@@ -340,22 +553,89 @@ class TrackAndGrasp(MachineBase):
         return False
 
     def _centred(self) -> bool:
+        """Within ``decide_tol_px`` of the image centre: close enough to decide (the grasp
+        point is computed from pixel + depth + FK, not assumed at the centre)."""
         ex, ey = self.error_px
-        tol = self.config.centre_tol_px
+        tol = self.config.decide_tol_px
         return abs(ex) <= tol and abs(ey) <= tol
 
     def _servo(self) -> None:
-        """One PID step on the track's error; sends a joint move when it changes enough."""
+        """One servo step on this frame (``config.servo``: "jacobian" or the vendor "pid")."""
         t = self._last_vision_t
         dt = 1.0 / 30.0 if self._servo_t is None else max(1e-3, t - self._servo_t)
         self._servo_t = t
-        ex, ey = self.error_px
-        ox = self.pid_x.update(ex, dt)
-        oy = self.pid_y.update(ey, dt)
-        joints = self.config.mapping.joints(self.anchor, ox, oy)
+        if self.config.servo == "pid" or self._q is None:
+            ex, ey = self.error_px
+            ox = self.pid_x.update(ex, dt)
+            oy = self.pid_y.update(ey, dt)
+            joints = self.config.mapping.joints(self.anchor, ox, oy)
+        else:
+            joints = self._jacobian_target()
+            if joints is None:
+                return
         if max(abs(a - b) for a, b in zip(joints, self.command)) >= self.config.min_step_deg:
             self.arm.move_joints(joints)
             self.command = joints
+
+    def _jacobian_target(self) -> tuple[float, ...] | None:
+        """Joints that centre the tag: its arm-frame point (this frame's, or at the last depth
+        when there is none), led by the fitted arm-frame velocity times ``servo_lead_s``
+        (feed-forward: the servos take ~0.1 s to get where they are sent), projected at the
+        joints the arm has now; the pixel error through the inverse image Jacobian gives the
+        change (rate-limited to ``max_step_deg``), added to the read-back joints; kept within
+        ``max_travel_deg`` of the anchor and the servo limits. None: nothing to send (error
+        within the PID deadband, or a singular Jacobian)."""
+        cfg = self.config
+        q, cam = self._q, self._cam
+        p = self._point.arm_mm if self._point is not None else \
+            locate(cfg, self.kin, q, self._pixel, self._last_depth, camera=cam).arm_mm
+        p = np.asarray(p, float)
+        v = self._lead_velocity()
+        if v is not None and cfg.servo_lead_s > 0:
+            p = p + v * cfg.servo_lead_s
+        uv = self._project(p, cam)
+        err = np.subtract(uv, cfg.image_centre_px)
+        db = cfg.pid_x.deadband_px
+        if abs(err[0]) <= db and abs(err[1]) <= db:
+            return None
+        def project(j):
+            if j == list(q):
+                return uv
+            return self._project(p, self.kin.camera_matrix(j, self._hand_eye))
+
+        jac = image_jacobian(project, q, cfg.mapping)
+        step = centring_step(err, jac, gain=cfg.servo_gain, max_step_deg=cfg.max_step_deg)
+        if step is None:
+            return None
+        da, ds = step
+        m = cfg.mapping
+        inc = (da, ds, ds / m.servo3_div, ds / m.servo4_div)
+        ranges = self.kin.limits.ranges() if hasattr(self.kin, "limits") else ((0, 180),) * 4
+        out = list(self.command)
+        for i in range(4):
+            lo = max(ranges[i][0], self.anchor[i] - cfg.max_travel_deg)
+            hi = min(ranges[i][1], self.anchor[i] + cfg.max_travel_deg)
+            out[i] = min(hi, max(lo, q[i] + inc[i]))
+        return tuple(out)
+
+    def _lead_velocity(self) -> np.ndarray | None:
+        """Arm-frame velocity (mm/s) for the feed-forward: a line through the newest
+        ``lead_frames`` located points (short, so that it lets go within ~0.1 s of a stop and
+        the arm does not overshoot; the noise it lets through is ~0.2 mm/s here)."""
+        w = self._window[-self.config.lead_frames:]
+        if len(w) < max(3, self.config.lead_frames) or self._point is None:
+            return None
+        t = np.array([x[0] for x in w])
+        p = np.array([x[1] for x in w])
+        tc = t - t.mean()
+        den = float(tc @ tc)
+        return None if den <= 0 else (tc @ (p - p.mean(axis=0))) / den
+
+    def _project(self, p, cam) -> tuple[float, float]:
+        fx, fy, cx, cy = self.config.camera
+        r, o = cam[:3, :3], cam[:3, 3]
+        pc = r.T @ (np.asarray(p, float) - o)
+        return fx * pc[0] / pc[2] + cx, fy * pc[1] / pc[2] + cy
 
     def _reset_servo(self) -> None:
         self.pid_x.reset()
@@ -368,6 +648,7 @@ class TrackAndGrasp(MachineBase):
         self._last_vision_t = None
         self.target_id, self.track = None, None
         self._last_frame_t = self.now
+        self._window, self._motion, self._serial = [], None, None
 
     def step_searching(self) -> None:
         if self._see() and self.track is not None:
@@ -381,10 +662,10 @@ class TrackAndGrasp(MachineBase):
         if not self._see() or self._lost() or self.track is None:
             return
         self._servo()
-        still = self.track.stationary or not self.config.require_stationary
-        if self._centred() and still and not self._holding_off():
+        if self._centred() and not self._holding_off():
             self.fire("centred", f"error ({self.error_px[0]:.1f}, {self.error_px[1]:.1f}) px, "
-                                 f"tag still in the image", tag=self.target_id)
+                                 f"within {self.config.decide_tol_px:g} px", tag=self.target_id)
+            self._check_still()  # the window is already full when the tag was still before
 
     def _holding_off(self) -> bool:
         """After a refusal: wait ``retry_s``, or for the tag to move ``retry_move_mm``."""
@@ -394,82 +675,71 @@ class TrackAndGrasp(MachineBase):
         if self.now - t >= self.config.retry_s:
             self._refused = None
             return False
-        here = self._locate_now(self.command)
+        here = self._point
         if where is not None and here is not None and \
                 math.dist(here.arm_mm, where) >= self.config.retry_move_mm:
             self._refused = None
             return False
         return True
 
-    def _locate_now(self, joints) -> GraspTarget | None:
-        tr = self.track
-        if tr is None or tr.depth is None or not tr.depth.valid:
-            return None
-        return locate(self.config, self.kin, joints, tr.center, tr.depth.mm)
-
-    def enter_settling(self) -> None:
-        self._window = []
-        self._depth_frames = 0
-
     def step_settling(self) -> None:
         if not self._see() or self._lost() or self.track is None:
             return
         self._servo()
-        if not self._centred() or not self._image_still():
+        if not self._centred():
             self.fire("moved", self._moved_reason(), tag=self.target_id)
             return
-        p = self._locate_now(self.command)
-        if p is not None:
-            self._window.append((self.now, p.arm_mm))
-            self._depth_frames += 1
-        if self.now - self.entered_at < self.config.settle_s:
-            return
-        speed = self._window_speed()
-        if speed is not None and speed > self.config.still_mm_s:
-            self.fire("moved", f"tag moving in the arm frame: {speed:.1f} mm/s "
-                               f"(> {self.config.still_mm_s:g})", tag=self.target_id)
-            return
-        self.fire("still", f"centred and still for {self.now - self.entered_at:.2f} s"
-                           + ("" if speed is None else f", {speed:.1f} mm/s in the arm frame"),
-                  tag=self.target_id, speed_mm_s=speed)
+        self._check_still()
 
-    def _image_still(self) -> bool:
-        return self.track.stationary or not self.config.require_stationary
+    def _still(self) -> bool:
+        return not self.config.require_stationary or \
+            (self._motion is not None and self._motion.still(self.config))
+
+    def _check_still(self) -> None:
+        """``still`` once the arm-frame speed's upper confidence bounds are under the limits."""
+        mo = self._motion
+        if self._point is None and self.now - max(self.entered_at, self._depth_t) >= \
+                self.config.settle_s:
+            # no depth to judge by for settle_s: validating refuses it ("no-depth")
+            self.fire("still", f"no valid depth for {self.config.settle_s:g} s",
+                      tag=self.target_id)
+            return
+        if self._point is None or mo is None or not self._still():
+            return
+        self.fire("still", f"still in the arm frame: {mo.describe()}", tag=self.target_id,
+                  speed_mm_s=round(mo.lateral, 3), bound_mm_s=round(mo.lateral_ucb, 3))
 
     def _moved_reason(self) -> str:
         ex, ey = self.error_px
         if not self._centred():
             return f"off centre: error ({ex:.1f}, {ey:.1f}) px"
-        return f"tag moving in the image: {self.track.speed:.1f} px/s"
+        if self._motion is None:
+            return "no arm-frame estimate (no valid depth this frame)"
+        return f"tag moving in the arm frame: {self._motion.describe()}"
 
-    def _window_speed(self) -> float | None:
-        """Least-squares arm-frame speed (mm/s) over the settling window; None: too few frames
-        with depth."""
-        if len(self._window) < max(2, self.config.min_depth_frames):
-            return None
-        t = np.array([w[0] for w in self._window])
-        p = np.array([w[1] for w in self._window])
-        tc = t - t.mean()
-        den = float(tc @ tc)
-        if den <= 0:
-            return None
-        v = (tc @ (p - p.mean(axis=0))) / den
-        return float(np.linalg.norm(v))
+    def enter_validating(self) -> None:
+        self._confirmed = 0
 
     def step_validating(self) -> None:
         if not self._see() or self._lost() or self.track is None:
             return
         tr = self.track
-        if not self._centred() or not self._image_still():
+        self._servo()
+        if not self._centred() or (self._point is not None and not self._still()):
             self.fire("moved", "just before the grasp: " + self._moved_reason(),
                       tag=self.target_id)
             return
+        self._confirmed += 1
+        if tr.depth is not None and tr.depth.valid and self._confirmed < self.config.confirm_frames:
+            return  # one more frame: a creep that began just before "still" shows by then
         if tr.depth is None or not tr.depth.valid:
             n = 0 if tr.depth is None else tr.depth.n_valid
             self._refuse("no-depth", f"no valid depth under the tag ({n} valid pixels)", None)
             return
-        joints = self.arm.pose().joints
-        target = locate(self.config, self.kin, joints, tr.center, tr.depth.mm)
+        p = self._point
+        mo = self._motion
+        arm = mo.point if mo is not None and self.config.require_stationary else p.arm_mm
+        target = grasp_at(self.config, p.pixel, p.depth_mm, p.camera_mm, arm)
         lo, hi = self.config.distance_mm
         if not lo < target.distance_mm < hi:
             self._refuse("too-far-or-too-close",
@@ -494,8 +764,8 @@ class TrackAndGrasp(MachineBase):
                              f"{target.depth_mm:.0f} mm, wrist {wrist:.1f} deg",
                     tag=self.target_id, servos=self.grasp_servos, **target.as_dict())
         self.arm.buzzer(self.config.buzzer_s)
-        self.fire("grasp", "centred, still, depth valid, within reach", tag=self.target_id,
-                  target_mm=target.target_mm)
+        self.fire("grasp", "in view, still in the arm frame, depth valid, within reach",
+                  tag=self.target_id, target_mm=target.target_mm)
 
     def _refuse(self, what: str, reason: str, target: GraspTarget | None) -> None:
         self.refusals.append({"t": round(self.now, 3), "what": what, "reason": reason})

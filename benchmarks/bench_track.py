@@ -1,18 +1,31 @@
-"""Track-and-grasp decision benchmark (closed loop on ``hal.simtrack``, 30 fps):
+"""Track-and-grasp decision benchmark (closed loop on ``hal.simtrack``'s fake DOFBOT, 30 fps).
 
-1. time from the tag block coming to rest to the grasp decision (target <= 0.5 s);
-2. false grasp decisions while the block moves slowly (2-8 mm/s, random direction; target 0 in
-   100 runs), while the arm follows it;
-3. machine overhead per frame (``step`` time minus the vision step's time).
+Scenarios (the block's motion is in the DOFBOT frame; directions random; ``--runs`` each):
 
-Each of 1 and 2 for this machine (Kalman track stationary + centring + arm-frame stillness over
-``settle_s``) and for the seed's rule (N consecutive frames with the raw detection within the
-tolerance: the seed document's 50 frames / 2 px, and the public code's 10 frames / 10 px).
+* rest: the block slides at 15 mm/s from the start for 2 s (the machine acquires and follows
+  it), then rests. Measured: rest -> grasp decision (target <= 0.5 s) and decisions taken
+  before the rest (false).
+* slow: the block moves at 2-10 mm/s (speeds spread evenly over the runs) from the start, for
+  5 s, while the arm follows. Any decision is false (target 0).
+* creep: slide as in "rest", rest 0.05-0.25 s, then creep at 15 px/s (the speed in mm/s that
+  makes 15 px/s in the image at the creep's start, the tracker's known gap: its image
+  "stationary" flag stays on up to 0.8 s) for 4 s. A decision taken at least one frame after the
+  creep began is false; one taken during the short rest is counted apart (it was right then).
+* settle: the rest scenario with deciding disabled: servo settling time, from the rest until
+  the centring error stays within 2 px (and the worst error while the block slides).
+* overhead: the machine's own time per frame (``step`` minus the vision step).
 
-For speed, 1 and 2 use *projected* vision: the tag's corners projected through the wrist camera
-(exact pose from FK) plus Gaussian corner noise (0.15 px), fed to the real Kalman tracker, and
-the depth of the tag centre (1 mm rounding). ``--render`` runs 1 with the real renderer and
-detector instead (slower). Run: ``.venv/bin/python benchmarks/bench_track.py [--runs 100]``.
+Rules: ``machine`` (this machine: arm-frame stillness bound, Jacobian servo), ``seed-50x2px``
+(the seed's counting rule, 50 consecutive frames with the raw detection within 2 px, on the same
+servo) and ``seed-50x2px-pid`` (the counting rule on the vendor PID servo, i.e. the seed as it
+was); ``--public`` adds the public code's 10 frames / 10 px.
+
+Vision is *projected*: the tag's corners projected through the wrist camera (its exact pose from
+FK of the servo angles the fake arm has at the frame's time), plus Gaussian corner noise
+(0.15 px), fed to the real Kalman ``TagTracker``; depth is the tag centre's, rounded to 1 mm.
+No images are rendered (``hal.simtrack.ProjectedVision``); ``--render N`` runs the machine's
+scenarios N times with the renderer and detector instead.
+Run: ``.venv/bin/python benchmarks/bench_track.py [--runs 100] [--public] [--render N]``.
 """
 
 from __future__ import annotations
@@ -30,53 +43,25 @@ import time  # noqa: E402
 import numpy as np  # noqa: E402
 
 from armsm.track import TrackAndGrasp, sim_config  # noqa: E402
-from hal.simtrack import Block, TrackWorld  # noqa: E402
-from vision.depth import DepthReading  # noqa: E402
-from vision.detect import TagDetection  # noqa: E402
-from vision.pipeline import TrackedTag  # noqa: E402
-from vision.render import tag_corners_world  # noqa: E402
-from vision.tracks import TagTracker  # noqa: E402
+from hal.simtrack import Block, ProjectedCamera, ProjectedVision, TrackWorld  # noqa: E402
+
+FPS = 30.0
 
 
-class _Result:
-    def __init__(self, t, detections, tracks):
-        self.timestamp, self.detections, self.tracks = t, tuple(detections), tuple(tracks)
+RENDER = False  # --render: the real renderer and detector instead (slow)
 
 
-class ProjectedVision:
-    """``VisionStep`` stand-in: projected corners + noise -> the real ``TagTracker``."""
+class FastWorld:
+    """``TrackWorld`` read through ``ProjectedCamera`` (no rendering; or its rendering camera
+    when ``RENDER``)."""
 
-    def __init__(self, config, world: TrackWorld, sigma_px: float = 0.15, seed: int = 0):
-        self.config, self.world, self.sigma = config, world, sigma_px
-        self.rng = np.random.default_rng(seed)
-        self.reset()
-
-    def reset(self):
-        self.tracker = TagTracker(self.config.tracker)
-
-    def step(self, image, t, depth=None):
-        f = self._frame
-        dets, depth_mm = [], None
-        for tag in f._scene.tags:
-            cw = tag_corners_world(tag, f._scene.table_z_mm)
-            uv = f._camera.project(cw)
-            if not np.all(np.isfinite(uv)):
-                continue
-            uv = uv + self.rng.normal(0.0, self.sigma, uv.shape)
-            if np.any(uv < 0) or np.any(uv[:, 0] > 639) or np.any(uv[:, 1] > 479):
-                continue
-            c = uv.mean(axis=0)
-            d01 = uv[1] - uv[0]
-            dets.append(TagDetection(tag.id, "tag36h11", (float(c[0]), float(c[1])),
-                                     tuple((float(a), float(b)) for a, b in uv), 80.0, 0, t,
-                                     math.degrees(math.atan2(d01[1], d01[0]))))
-            ctr = np.array([[tag.x_mm, tag.y_mm, tag.z_mm]])
-            depth_mm = float(round(f._camera.to_camera(ctr)[0, 2]))
-        tracks = self.tracker.update(dets, t)
-        out = [TrackedTag.of(tr, DepthReading(depth_mm, depth_mm is not None, 1, 9)
-                             if depth_mm else DepthReading(None, False, 15, 0))
-               for tr in tracks]
-        return _Result(t, dets, out)
+    def __init__(self, block: Block, seed: int = 0):
+        self.w = TrackWorld(block, fps=FPS, seed=seed)
+        self.arm, self.clock = self.w.arm, self.w.clock
+        self.camera = self.w.camera if RENDER else ProjectedCamera(self.w)
+        self.read = self.camera.read
+        self.tag_points, self.project = self.w.tag_points, self.w.project
+        self.move_block, self.block_xy = self.w.move_block, self.w.block_xy
 
 
 class CountingRule(TrackAndGrasp):
@@ -107,135 +92,263 @@ class CountingRule(TrackAndGrasp):
             self.fire("still", "counting rule")
 
 
-def _machine(kind, world, vision="projected", seed=0):
-    if kind == "machine":
-        cfg = sim_config()
+RULES = {"machine": None, "seed-50x2px": (50, 2.0, "jacobian"),
+         "seed-50x2px-pid": (50, 2.0, "pid"), "public-10x10px": (10, 10.0, "pid")}
+
+
+def _machine(kind, world, seed=0, **cfg_kw):
+    if RULES[kind] is None:
+        cfg = sim_config(**cfg_kw)
         cls, kw = TrackAndGrasp, {}
     else:
-        frames, tol = {"seed-50x2px": (50, 2.0), "public-10x10px": (10, 10.0)}[kind]
-        cfg = sim_config(require_stationary=False, centre_tol_px=tol)
+        frames, tol, servo = RULES[kind]
+        cfg = sim_config(require_stationary=False, decide_tol_px=tol, servo=servo, **cfg_kw)
         cls, kw = CountingRule, {"frames": frames, "tol": tol}
-    v = None
-    if vision == "projected":
-        v = ProjectedVision(cfg.vision, world, seed=seed)
+    v = None if RENDER else ProjectedVision(cfg.vision, world.w, seed=seed)
     m = cls(world.arm, cfg, clock=world.clock, vision=v, **kw)
     return m, v
 
 
-def _feed(world, m, v):
-    f = world.camera.read()
-    if v is not None:
-        v._frame = f
-    m.step(f)
-
-
 def _decided(m):
-    return next((e.t for e in m.log.events if e.kind == "decision" and e.trigger == "grasp"),
-                None)
+    for e in reversed(m.log.events):
+        if e.kind == "decision" and e.trigger == "grasp":
+            return e.t
+    return None
 
 
-def rest_to_decision(kind, runs, vision="projected"):
-    """Seconds from the end of a 1 s slide (15 mm/s, random direction) to the grasp decision."""
-    out, early = [], 0
+def _run_until(world, m, t_end, stop=True):
+    while world.clock.now() < t_end - 1e-9:
+        m.step(world.read())
+        if stop and m.grasps:
+            return
+
+
+def _slide(world, m, rng, seconds=2.0):
+    """The block slides at 15 mm/s from the start for ``seconds`` (the machine acquires and
+    follows it meanwhile); returns the rest time."""
+    a = rng.uniform(0, 2 * math.pi)
+    world.move_block(15 * math.cos(a), 15 * math.sin(a), until=seconds)
+    m.go()
+    return float(seconds)
+
+
+def rest_to_decision(kind, runs):
+    out, early, none = [], 0, 0
     rng = np.random.default_rng(1)
     for i in range(runs):
-        world = TrackWorld(Block(x=float(rng.uniform(-15, 15)), y=float(rng.uniform(225, 255))))
-        m, v = _machine(kind, world, vision, seed=i)
-        m.go()
-        while world.clock.now() < 1.0:  # acquire and centre
-            _feed(world, m, v)
-        a = rng.uniform(0, 2 * math.pi)
-        world.move_block(15 * math.cos(a), 15 * math.sin(a), until=world.clock.now() + 1.0)
-        rest = world.clock.now() + 1.0
-        while world.clock.now() < rest + 6.0 and _decided(m) is None:
-            _feed(world, m, v)
+        world = FastWorld(Block(x=float(rng.uniform(-15, 15)), y=float(rng.uniform(225, 255))))
+        m, _ = _machine(kind, world, seed=i)
+        rest = _slide(world, m, rng)
+        _run_until(world, m, rest + 6.0)
         t = _decided(m)
-        if t is not None and t < rest:
+        if t is None:
+            none += 1
+        elif t < rest - 1e-9:
             early += 1
-        elif t is not None:
+        else:
             out.append(t - rest)
-    return out, early
+    return out, early, none
 
 
-def false_grasps(kind, runs, seconds=4.0):
-    """Runs (out of ``runs``) with a grasp decision while the block moves at 2-8 mm/s."""
-    n = 0
+def slow_moving(kind, runs, seconds=5.0):
+    """Runs with a decision while the block moves at 2-10 mm/s; per-speed-band counts."""
+    bands = {}
     rng = np.random.default_rng(2)
-    for i in range(runs):
-        world = TrackWorld(Block(x=float(rng.uniform(-10, 10)), y=float(rng.uniform(230, 250))))
-        m, v = _machine(kind, world, seed=100 + i)
+    speeds = np.linspace(2.0, 10.0, runs) if runs > 1 else np.array([2.0])
+    for i, s in enumerate(speeds):
+        world = FastWorld(Block(x=float(rng.uniform(-10, 10)), y=float(rng.uniform(230, 250))))
+        m, _ = _machine(kind, world, seed=100 + i)
+        a = rng.uniform(0, 2 * math.pi)
+        world.move_block(s * math.cos(a), s * math.sin(a))  # moving from the start
         m.go()
-        while world.clock.now() < 1.0:
-            _feed(world, m, v)
-        a, s = rng.uniform(0, 2 * math.pi), rng.uniform(2.0, 8.0)
-        world.move_block(s * math.cos(a), s * math.sin(a))
-        end = world.clock.now() + seconds
-        while world.clock.now() < end and _decided(m) is None:
-            _feed(world, m, v)
-        n += _decided(m) is not None
-    return n
+        _run_until(world, m, seconds)
+        false = bool(m.grasps)
+        band = "2-4" if s < 4 else "4-7" if s < 7 else "7-10"
+        n, k = bands.get(band, (0, 0))
+        bands[band] = (n + 1, k + false)
+    return bands
 
 
-def overhead(frames=300):
-    """Median and p95 per-frame machine time excluding vision (real renderer + detector)."""
-    world = TrackWorld(Block(x=10.0, y=245.0))
-    m, _ = _machine("machine", world, vision="real")
-    vt = []
-    inner = m.vision.step
+def creep(kind, runs, px_s=15.0, seconds=4.0):
+    """(false decisions during the creep, decisions during the short rest)."""
+    false = during_rest = 0
+    rng = np.random.default_rng(3)
+    for i in range(runs):
+        world = FastWorld(Block(x=float(rng.uniform(-15, 15)), y=float(rng.uniform(225, 255))))
+        m, _ = _machine(kind, world, seed=200 + i)
+        rest = _slide(world, m, rng)
+        onset = rest + float(rng.uniform(0.05, 0.25))
+        _run_until(world, m, onset)
+        if m.grasps:
+            during_rest += 1
+            continue
+        a = rng.uniform(0, 2 * math.pi)
+        d = np.array([math.cos(a), math.sin(a), 0.0])
+        p = world.tag_points()[:1]
+        uv0, _ = world.project(p)
+        uv1, _ = world.project(p + d)
+        mm_s = px_s / float(np.linalg.norm(uv1 - uv0))  # 15 px/s in the image at the onset
+        world.move_block(mm_s * d[0], mm_s * d[1])
+        _run_until(world, m, onset + seconds)
+        t = _decided(m)
+        if t is not None:
+            if t >= onset + 1.0 / FPS - 1e-9:
+                false += 1
+            else:
+                during_rest += 1
+    return false, during_rest
 
-    def timed(*a, **k):
-        t0 = time.perf_counter()
-        r = inner(*a, **k)
-        vt.append(time.perf_counter() - t0)
-        return r
 
-    m.vision.step = timed
-    m.go()
+def settling(servo, runs):
+    """Seconds from the rest until |error| stays <= 2 px (deciding disabled); worst error
+    while the block slides (after the first 0.3 s)."""
+    out, worst = [], []
+    rng = np.random.default_rng(4)
+    for i in range(runs):
+        world = FastWorld(Block(x=float(rng.uniform(-15, 15)), y=float(rng.uniform(225, 255))))
+        m, _ = _machine("machine", world, seed=300 + i, servo=servo, still_mm_s=1e-9,
+                        still_axial_mm_s=1e-9)
+        rest = _slide(world, m, rng)
+        errs = []
+        while world.clock.now() < rest + 3.0 - 1e-9:
+            m.step(world.read())
+            if m.error_px is not None:
+                errs.append((world.clock.now(), math.hypot(*m.error_px)))
+        worst.append(max(e for t, e in errs if rest - 0.7 <= t < rest))
+        late = [t for t, e in errs if t >= rest and e > 2.0]
+        out.append((max(late) - rest + 1.0 / FPS) if late else 0.0)
+    return out, worst
+
+
+def _block_at_pixel(u, v):
+    """Block (x, y) whose tag centre is seen at pixel (u, v) from the recognition posture."""
+    w = TrackWorld(Block())
+    cam = w.arm.kin.camera_matrix(w.arm.angles(), w.hand_eye)
+    c = w.camera_model
+    d = cam[:3, :3] @ np.array([(u - c.cx) / c.fx, (v - c.cy) / c.fy, 1.0])
+    o = cam[:3, 3]
+    p = o + (w.block.size_mm - o[2]) / d[2] * d
+    return float(p[0]), float(p[1])
+
+
+def step_settling(servo, runs):
+    """Step response: a still block first seen 8-12 mm (40-60 px) off the image centre; seconds
+    from the track's confirmation until |error| stays <= 2 px, and the overshoot (px past the
+    centre along the initial error) (deciding disabled)."""
+    out, over = [], []
+    rng = np.random.default_rng(6)
+    for i in range(runs):
+        a, r = rng.uniform(0, 2 * math.pi), rng.uniform(40.0, 60.0)
+        world = FastWorld(Block(*_block_at_pixel(320 + r * math.cos(a), 240 + r * math.sin(a))))
+        m, _ = _machine("machine", world, seed=500 + i, servo=servo, still_mm_s=1e-9,
+                        still_axial_mm_s=1e-9)
+        m.go()
+        errs, e0 = [], None
+        while world.clock.now() < 3.0:
+            m.step(world.read())
+            if m.error_px is not None and m.state != "searching":
+                e = np.array(m.error_px)
+                e0 = e if e0 is None else e0
+                errs.append((world.clock.now(), float(np.linalg.norm(e)),
+                             float(-(e @ e0) / np.linalg.norm(e0))))
+        t0 = errs[0][0]
+        late = [t for t, e, _ in errs if e > 2.0]
+        out.append((max(late) - t0 + 1.0 / FPS) if late else 0.0)
+        over.append(max(0.0, max(o for _, _, o in errs)))
+    return out, over
+
+
+def overhead(runs=20):
+    """Per-frame machine time excluding the vision step (us), over the rest scenario."""
     own = []
-    for _ in range(frames):
-        f = world.camera.read()
-        _ = f.image, f.depth  # rendering is not part of the step
-        n = len(vt)
-        t0 = time.perf_counter()
-        m.step(f)
-        dt = time.perf_counter() - t0
-        own.append(dt - (vt[-1] if len(vt) > n else 0.0))
-        if m.is_in("grasping"):
-            break
-    own_us = sorted(x * 1e6 for x in own)
-    return statistics.median(own_us), own_us[int(0.95 * (len(own_us) - 1))], len(own_us), \
-        statistics.median(vt) * 1e3
+    rng = np.random.default_rng(5)
+    for i in range(runs):
+        world = FastWorld(Block(x=float(rng.uniform(-15, 15)), y=float(rng.uniform(225, 255))))
+        m, v = _machine("machine", world, seed=400 + i)
+        rest = _slide(world, m, rng)
+        while world.clock.now() < rest + 2.0 and not m.grasps:
+            f = world.read()
+            v0 = v.seconds
+            t0 = time.perf_counter()
+            m.step(f)
+            own.append(time.perf_counter() - t0 - (v.seconds - v0))
+    us = sorted(x * 1e6 for x in own)
+    return statistics.median(us), us[int(0.95 * (len(us) - 1))], len(us)
 
 
-def _fmt(xs):
+def rendered(n):
+    """The machine's rows with the real renderer and detector (slow: ~15 ms a frame)."""
+    global RENDER
+    RENDER = True
+    xs, early, none = rest_to_decision("machine", n)
+    bands = slow_moving("machine", n)
+    fc, rest_dec = creep("machine", n)
+    med, p95, mx = _stats(xs)
+    slow = " / ".join(f"{bands[b][1]}/{bands[b][0]}" for b in ("2-4", "4-7", "7-10")
+                      if b in bands)
+    print(f"rendered, {n} runs: rest->decision median / p95 / max {med} / {p95} / {mx} s; "
+          f"before rest {early}, undecided {none}; false slow {slow}; false creep {fc}/{n} "
+          f"(decided in the short rest {rest_dec})")
+
+
+def _stats(xs):
     if not xs:
-        return "none decided"
+        return "-", "-", "-"
     xs = sorted(xs)
-    return (f"median {statistics.median(xs):.2f} s, p90 {xs[int(0.9 * (len(xs) - 1))]:.2f} s, "
-            f"max {xs[-1]:.2f} s ({len(xs)} decided)")
+    return (f"{statistics.median(xs):.2f}", f"{xs[int(math.ceil(0.95 * len(xs))) - 1]:.2f}",
+            f"{xs[-1]:.2f}")
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--runs", type=int, default=100)
-    ap.add_argument("--render", action="store_true", help="1. with the renderer (10 runs)")
+    ap.add_argument("--public", action="store_true", help="also the public 10 frames / 10 px")
+    ap.add_argument("--render", type=int, default=0, metavar="N",
+                    help="instead: N runs of each scenario with the renderer and detector")
     args = ap.parse_args(argv)
-    kinds = ["machine", "seed-50x2px", "public-10x10px"]
-    print(f"1. rest -> grasp decision, 30 fps, projected vision, {args.runs // 4} runs "
-          "(target <= 0.5 s)")
-    for k in kinds:
-        xs, early = rest_to_decision(k, args.runs // 4)
-        print(f"   {k:16s} {_fmt(xs)}; decided before rest: {early}")
     if args.render:
-        xs, early = rest_to_decision("machine", 10, vision="real")
-        print(f"   machine (rendered) {_fmt(xs)}; decided before rest: {early}")
-    print(f"2. false grasp decisions, block moving 2-8 mm/s for 4 s, {args.runs} runs "
-          "(target 0)")
+        return rendered(args.render)
+    n = args.runs
+    kinds = ["machine", "seed-50x2px", "seed-50x2px-pid"] + (["public-10x10px"]
+                                                             if args.public else [])
+    t_all = time.perf_counter()
+    print(f"track-and-grasp decision, 30 fps, projected vision (0.15 px corner noise), "
+          f"{n} runs per scenario and rule")
+    print("| rule | rest->decision median / p95 / max s | decided before rest | undecided "
+          "(6 s) | false, slow 2-4 / 4-7 / 7-10 mm/s | false, rest-then-creep 15 px/s "
+          "(decided in the short rest) |")
+    print("|---|---|---|---|---|---|")
     for k in kinds:
-        print(f"   {k:16s} {false_grasps(k, args.runs)} / {args.runs}")
-    med, p95, n, vis = overhead()
-    print(f"3. machine overhead per frame (excluding vision): median {med:.0f} us, "
-          f"p95 {p95:.0f} us over {n} frames; vision step median {vis:.1f} ms")
+        t0 = time.perf_counter()
+        xs, early, none = rest_to_decision(k, n)
+        bands = slow_moving(k, n)
+        fc, rest_dec = creep(k, n)
+        med, p95, mx = _stats(xs)
+        slow = " / ".join(f"{bands[b][1]}/{bands[b][0]}" for b in ("2-4", "4-7", "7-10")
+                          if b in bands)
+        print(f"| {k} | {med} / {p95} / {mx} | {early}/{n} | {none}/{n} | {slow} | "
+              f"{fc}/{n} ({rest_dec}) |  [{time.perf_counter() - t0:.0f} s]")
+    print("\nservo settling after the rest (|error| <= 2 px from then on), deciding disabled")
+    print("| servo | settling median / p95 / max s | worst error while sliding 15 mm/s, "
+          "median / max px |")
+    print("|---|---|---|")
+    for servo in ("jacobian", "pid"):
+        st, worst = settling(servo, n)
+        med, p95, mx = _stats(st)
+        print(f"| {servo} | {med} / {p95} / {mx} | {statistics.median(worst):.1f} / "
+              f"{max(worst):.1f} |")
+    print("\nservo step response: still block first seen 40-60 px off centre, deciding disabled")
+    print("| servo | time to stay within 2 px, median / p95 / max s | overshoot median / max px |")
+    print("|---|---|---|")
+    for servo in ("jacobian", "pid"):
+        st, over = step_settling(servo, n)
+        med, p95, mx = _stats(st)
+        print(f"| {servo} | {med} / {p95} / {mx} | {statistics.median(over):.1f} / "
+              f"{max(over):.1f} |")
+    med, p95, cnt = overhead()
+    print(f"\nmachine overhead per frame (excluding vision): median {med:.0f} us, p95 "
+          f"{p95:.0f} us over {cnt} frames")
+    print(f"total {time.perf_counter() - t_all:.0f} s")
 
 
 if __name__ == "__main__":

@@ -13,6 +13,9 @@ Frames: the arm works in the DOFBOT frame (+y front, mm); the renderer's world i
 x-forward frame (``hal.dofbot.kinematics.to_x_forward``). Block positions given to and reported
 by this module (``block_xy``, ``block_motion``) are in the **DOFBOT frame**, mm.
 
+Without rendering (benchmarks, many-run tests): ``ProjectedCamera`` + ``ProjectedVision``
+project the tag's corners through the same camera pose instead.
+
 Motion of the block: ``move_block(vx, vy, until=None)`` (mm/s, DOFBOT frame) moves it from now on
 (until the given clock time, then it rests).
 """
@@ -141,6 +144,24 @@ class TrackWorld:
                                    b.size_mm - 0.5)],
                      table_z_mm=self.table_z_mm)
 
+    def tag_points(self) -> np.ndarray:
+        """The tag's centre and its four corners now (5 x 3, mm, DOFBOT frame; yaw ignored)."""
+        bx, by = self.block_xy()
+        b = self.block
+        z = self.table_z_mm + b.size_mm
+        h = b.tag_mm / 2
+        return np.array([[bx, by, z], [bx - h, by - h, z], [bx + h, by - h, z],
+                         [bx + h, by + h, z], [bx - h, by + h, z]])
+
+    def project(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Pixels (N x 2, no distortion) and depths (N, mm along the optical axis) of DOFBOT-frame
+        points seen from the wrist camera at the arm's servo angles now."""
+        cam = self.arm.kin.camera_matrix(self.arm.angles(), self.hand_eye)
+        pc = (np.asarray(points, float) - cam[:3, 3]) @ cam[:3, :3]
+        c = self.camera_model
+        uv = np.column_stack([c.fx * pc[:, 0] / pc[:, 2] + c.cx, c.fy * pc[:, 1] / pc[:, 2] + c.cy])
+        return uv, pc[:, 2]
+
     def camera_now(self):
         """The renderer camera at the arm's current servo angles (x-forward world)."""
         m = self.arm.kin.camera_matrix(self.arm.angles(), self.hand_eye)
@@ -180,6 +201,84 @@ class TrackFrame:
         return self._world.camera_model.width, self._world.camera_model.height
 
 
+class ProjectedFrame:
+    """A frame with no images (for ``ProjectedVision``): ``timestamp`` and ``index`` only."""
+
+    image = None
+    depth = None
+
+    def __init__(self, timestamp: float, index: int) -> None:
+        self.timestamp, self.index = timestamp, index
+
+
+class ProjectedCamera(Camera):
+    """Like ``TrackCamera`` but renders nothing: each read advances the clock one period and
+    returns a ``ProjectedFrame``; pair it with ``ProjectedVision``."""
+
+    def __init__(self, world: TrackWorld) -> None:
+        self.world = world
+        self.index = 0
+
+    def read(self) -> ProjectedFrame:
+        w = self.world
+        w.clock.advance(1.0 / w.fps)
+        self.index += 1
+        return ProjectedFrame(w.clock.now(), self.index)
+
+
+class _ProjectedResult:
+    def __init__(self, t, detections, tracks):
+        self.timestamp, self.detections, self.tracks = t, tuple(detections), tuple(tracks)
+
+
+class ProjectedVision:
+    """A ``vision.pipeline.VisionStep`` stand-in without rendering or detection: the tag's
+    centre and corners (DOFBOT frame) projected through the wrist camera posed by FK of the servo
+    angles the fake arm has *at the step's clock time*, Gaussian noise ``sigma_px`` on each
+    corner, the detection centre the corners' mean, fed to the real ``TagTracker``
+    (``config.tracker``); depth: the tag centre's along the optical axis, rounded to 1 mm.
+    About 0.2 ms a frame (rendering + detection: tens of ms). ``seconds``: time spent in
+    ``step``."""
+
+    def __init__(self, config, world: TrackWorld, sigma_px: float = 0.15, seed: int = 0):
+        self.config, self.world, self.sigma = config, world, float(sigma_px)
+        self.rng = np.random.default_rng(seed)
+        self.seconds = 0.0
+        self.reset()
+
+    def reset(self) -> None:
+        from vision.tracks import TagTracker
+
+        self.tracker = TagTracker(self.config.tracker)
+
+    def step(self, image, t, depth=None):
+        import time
+
+        from vision.depth import DepthReading
+        from vision.detect import TagDetection
+        from vision.pipeline import TrackedTag
+
+        t0 = time.perf_counter()
+        w = self.world
+        dets, reading = [], DepthReading(None, False, 15, 0)
+        if not w.held:
+            uv, z = w.project(w.tag_points())
+            corners = uv[1:] + self.rng.normal(0.0, self.sigma, (4, 2))
+            cm = w.camera_model
+            if z.min() > 0 and corners.min() >= 0 and corners[:, 0].max() <= cm.width - 1 and \
+                    corners[:, 1].max() <= cm.height - 1:
+                c = corners.mean(axis=0)
+                d01 = corners[1] - corners[0]
+                dets.append(TagDetection(w.block.tag_id, "tag36h11", (float(c[0]), float(c[1])),
+                                         tuple((float(a), float(b)) for a, b in corners), 80.0,
+                                         0, t, math.degrees(math.atan2(d01[1], d01[0]))))
+                reading = DepthReading(float(round(z[0])), True, 1, 9)
+        tracks = self.tracker.update(dets, t)
+        out = [TrackedTag.of(tr, reading) for tr in tracks]
+        self.seconds += time.perf_counter() - t0
+        return _ProjectedResult(t, dets, out)
+
+
 class TrackCamera(Camera):
     """Frames of the world from the wrist camera; each read advances the clock one period."""
 
@@ -195,4 +294,5 @@ class TrackCamera(Camera):
         return frame
 
 
-__all__ = ["Block", "TrackCamera", "TrackFrame", "TrackWorld"]
+__all__ = ["Block", "ProjectedCamera", "ProjectedFrame", "ProjectedVision", "TrackCamera",
+           "TrackFrame", "TrackWorld"]

@@ -51,3 +51,118 @@ def test_moving_tag_is_followed_then_grasped_at_rest():
     place = world.arm.kin.forward(sim_config().place)
     assert math.hypot(px - place.x, py - place.y) < 1.0  # carried to the place posture
     assert m.log.states()[-2:] == ["returning", "searching"]
+
+
+# -- the grasp decision: never while the tag moves, soon after it rests -----------------------
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from hal.simtrack import ProjectedCamera, ProjectedVision  # noqa: E402
+
+FPS = 30.0
+
+
+def _decided_at(m):
+    return next((e.t for e in m.log.events if e.kind == "decision" and e.trigger == "grasp"),
+                None)
+
+
+def _world(rng, rendered=False):
+    world = TrackWorld(Block(x=float(rng.uniform(-15, 15)), y=float(rng.uniform(225, 255))))
+    if rendered:
+        return world, world.camera, TrackAndGrasp(world.arm, sim_config(), clock=world.clock)
+    cfg = sim_config()
+    vision = ProjectedVision(cfg.vision, world, seed=int(rng.integers(1 << 30)))
+    m = TrackAndGrasp(world.arm, cfg, clock=world.clock, vision=vision)
+    return world, ProjectedCamera(world), m
+
+
+def _steps(world, camera, m, until_t):
+    while world.clock.now() < until_t - 1e-9 and not m.grasps:
+        m.step(camera.read())
+
+
+def _creep(world, m, camera, rng, rest_s, px_s=15.0, seconds=3.0):
+    """Slide 1.5 s at 15 mm/s from the start, rest ``rest_s``, then creep at ``px_s`` in the
+    image (the tracker's known gap); returns the creep's onset (clock time)."""
+    a = rng.uniform(0, 2 * math.pi)
+    world.move_block(15 * math.cos(a), 15 * math.sin(a), until=1.5)
+    m.go()
+    onset = 1.5 + rest_s
+    _steps(world, camera, m, onset)
+    assert m.grasps == 0  # the rest was too short to decide
+    a = rng.uniform(0, 2 * math.pi)
+    d = np.array([math.cos(a), math.sin(a), 0.0])
+    p = world.tag_points()[:1]
+    mm_s = px_s / float(np.linalg.norm(world.project(p + d)[0] - world.project(p)[0]))
+    world.move_block(mm_s * d[0], mm_s * d[1])
+    _steps(world, camera, m, onset + seconds)
+    return onset
+
+
+@pytest.mark.parametrize("speed", [2.0, 3.5, 6.0, 10.0])
+def test_slowly_moving_tag_is_never_decided(speed):
+    """A tag moving at 2-10 mm/s from the start is followed but never grasped (projected
+    vision, 6 directions x 4 s each)."""
+    rng = np.random.default_rng(int(speed * 10))
+    for k in range(6):
+        world, camera, m = _world(rng)
+        a = 2 * math.pi * k / 6 + 0.3
+        world.move_block(speed * math.cos(a), speed * math.sin(a))
+        m.go()
+        _steps(world, camera, m, 4.0)
+        assert m.grasps == 0, (speed, k, m.log.reasons("still"))
+        assert m.error_px is not None and max(map(abs, m.error_px)) < 5.0  # followed
+
+
+def test_rest_then_creep_is_never_decided():
+    """Rest 0.05-0.25 s, then creep at 15 px/s: no decision once the creep has begun (20 runs,
+    projected vision)."""
+    rng = np.random.default_rng(7)
+    for k in range(20):
+        world, camera, m = _world(rng)
+        onset = _creep(world, m, camera, rng, float(rng.uniform(0.05, 0.25)))
+        assert _decided_at(m) is None, (k, onset, m.log.reasons("still"))
+
+
+def test_resting_tag_is_decided_within_half_a_second():
+    """After a 15 mm/s slide the tag rests; the decision comes within 0.5 s (median <= 0.4 s,
+    every run <= 0.6 s; 30 runs, projected vision; 100-run figures: benchmarks/bench_track.py)
+    and the grasp target is within 1 mm of the block."""
+    rng = np.random.default_rng(11)
+    times = []
+    for _ in range(30):
+        world, camera, m = _world(rng)
+        a = rng.uniform(0, 2 * math.pi)
+        world.move_block(15 * math.cos(a), 15 * math.sin(a), until=2.0)
+        m.go()
+        _steps(world, camera, m, 2.0)
+        assert m.grasps == 0
+        bx, by = world.block_xy()
+        _steps(world, camera, m, 4.0)
+        t = _decided_at(m)
+        assert t is not None
+        times.append(t - 2.0)
+        tx, ty, _ = m.target.target_mm
+        assert math.hypot(tx - bx, ty - by) < 1.0
+    times.sort()
+    assert times[len(times) // 2] <= 0.4 + 1e-6, times  # the median: target 0.5 s
+    assert times[-1] <= 0.6 + 1e-6, times  # the tail: depth in 1 mm steps (see track.py)
+
+
+def test_rendered_slow_tag_and_creep_never_decided_and_rest_decided_fast():
+    """The same with the real renderer and detector (fewer runs: rendering is slow)."""
+    rng = np.random.default_rng(5)
+    world, camera, m = _world(rng, rendered=True)
+    world.move_block(3.0 * math.cos(1.0), 3.0 * math.sin(1.0))
+    m.go()
+    _steps(world, camera, m, 2.5)
+    assert m.grasps == 0
+    world, camera, m = _world(rng, rendered=True)
+    _creep(world, m, camera, rng, 0.15, seconds=1.2)
+    assert _decided_at(m) is None
+    world, camera, m = _world(rng, rendered=True)
+    world.move_block(12.0, -6.0, until=1.5)
+    m.go()
+    _steps(world, camera, m, 2.2)
+    assert _decided_at(m) is not None and _decided_at(m) - 1.5 <= 0.6

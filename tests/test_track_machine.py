@@ -325,3 +325,37 @@ def test_locate_round_trip():
     pre = TrackConfig.from_preset()
     t2 = locate(pre, kin, SIM_FOLLOW, (320.0, 240.0), 150.0)
     assert t2.target_mm[0] == pytest.approx(t2.arm_mm[0] - 11.0)
+
+
+def test_fake_dofbot_reads_back_where_the_servos_are():
+    clock = ManualClock()
+    arm = FakeDofbot(clock=clock, start=SIM_FOLLOW, speed_dps=90.0)
+    arm.move_joints((100.0, *SIM_FOLLOW[1:]))  # 10 deg: 0.111 s
+    clock.advance(0.05)
+    assert arm.joints()[0] == pytest.approx(90.0 + 10.0 * 0.05 / (10.0 / 90.0))
+    assert arm.planned()[0] == 100.0 and arm.pose().joints == arm.joints()
+    clock.advance(1.0)
+    assert arm.joints()[0] == 100.0
+    assert "joints" not in [c.name for c in arm.commands]
+
+
+def test_fit_motion_bounds_and_change_test():
+    from armsm.track import fit_motion
+
+    cfg = sim_config()
+    rng = np.random.default_rng(0)
+    t = np.arange(10) / FPS
+    axis = np.array([0.0, math.cos(math.radians(65)), -math.sin(math.radians(65))])
+    base = np.array([0.0, 240.0, 40.0])
+    noise = rng.normal(0.0, 0.02, (10, 3))
+    still = fit_motion(cfg, t, base + noise, axis)
+    assert still.still(cfg) and still.lateral_ucb < cfg.still_mm_s
+    assert np.allclose(still.point, base, atol=0.05)
+    for v in (2.0, 5.0):  # mm/s across the view: never "still"
+        moving = fit_motion(cfg, t, base + noise + np.outer(t, (v, 0.0, 0.0)), axis)
+        assert not moving.still(cfg) and moving.lateral == pytest.approx(v, abs=0.1)
+    creep = base + noise
+    creep[-3:, 0] += 2.9 * (np.arange(1, 4) / FPS)  # a 2.9 mm/s creep, 3 frames old
+    c = fit_motion(cfg, t, creep, axis)
+    assert not c.recent_ok and not c.still(cfg)
+    assert fit_motion(cfg, t[:5], (base + noise)[:5], axis) is None  # too few frames

@@ -9,10 +9,12 @@ degrees (servo 6 the gripper: open 30, grasp 125, release 90). Kinematics and li
 Like the board, a new command *retargets* the servos it addresses at once (there is no queue):
 each servo moves linearly from where it is to its new target over the command's time, which is
 the largest travel / ``speed_dps`` (at least ``min_move_s``; the gripper at least ``gripper_s``).
-A motion is done when its time is over. Every command is recorded (``commands``, as
-``hal.fake.FakeCommand``). Faults on demand, as ``hal.fake.FakeArm``: ``schedule_alarm`` (the
-real board has no alarms; this stands for any motion failure: servos freeze where they are and
-``is_done`` raises ``AlarmError``), ``stall`` (servos make no progress) and ``disconnect``.
+A motion is done when its time is over. ``joints()``/``pose()`` read back the true interpolated
+angles at the clock's time (``angles()``), as the board's read-back does. Every command is
+recorded (``commands``, as ``hal.fake.FakeCommand``). Faults on demand, as ``hal.fake.FakeArm``:
+``schedule_alarm`` (the real board has no alarms; this stands for any motion failure: servos
+freeze where they are and ``is_done`` raises ``AlarmError``), ``stall`` (servos make no
+progress) and ``disconnect``.
 """
 
 from __future__ import annotations
@@ -156,6 +158,13 @@ class FakeDofbot(Arm):
         a = self.angles()
         tool = self.kin.forward(a)
         return Pose(tool.x, tool.y, tool.z, tool.roll, a)
+
+    def joints(self) -> tuple[float, ...]:
+        """The six servo angles read back *now*: where each servo actually is on its linear
+        move at the clock's time (not where it was last sent; that is ``planned``). Like the
+        board's read-back it is not recorded as a command."""
+        self._check("joints")
+        return self.angles()
 
     def alarms(self) -> list[Alarm]:
         self._record("alarms")
