@@ -29,7 +29,7 @@ from typing import Any, ClassVar, TextIO
 from transitions.extensions import HierarchicalMachine
 
 from hal.clock import Clock, SystemClock
-from hal.errors import HalError
+from hal.errors import HalError, NotRespondingError
 
 SEP = "_"  # transitions' default nested-state separator; state names never contain it
 
@@ -94,13 +94,19 @@ class MachineBase:
     """Base of the armsm machines; subclasses define ``STATES``, ``TRANSITIONS`` and handlers.
 
     Every machine also has ``stop`` (from any state to ``stopped``) and ``fault`` (from any
-    state but ``stopped`` to ``fault``). ``TIMEOUTS`` maps a state name (full nested name or a
-    parent) to seconds; exceeding it fires ``fault`` with a reason naming the state.
+    state but ``stopped`` to ``fault``); entering ``fault`` halts the arm, clears its alarms and
+    fires ``recover`` (subclasses route it to ``RECOVERY_STATE``). ``timeouts`` maps a state
+    name (full nested name or a parent) to seconds; exceeding it fires ``fault`` with a reason
+    naming the state.
     """
 
     STATES: ClassVar[list] = []
     TRANSITIONS: ClassVar[list] = []
     INITIAL: ClassVar[str] = "idle"
+    #: the state the ``recover`` trigger leads to from ``fault`` (see ``enter_fault``)
+    RECOVERY_STATE: ClassVar[str] = ""
+    arm: Any = None  #: the machine's ``hal.Arm`` (subclasses set it)
+    fault_reason: str = ""
     COMMON_TRANSITIONS: ClassVar[list] = [
         {"trigger": "stop", "source": "*", "dest": "stopped"},
         {"trigger": "fault", "source": "*", "dest": "fault", "unless": "_is_stopped"},
@@ -236,12 +242,38 @@ class MachineBase:
         self.fire("fault", f"timeout: {self.state} took more than {limit:g} s")
 
     def handle_error(self, exc: HalError) -> None:
-        """A HAL error inside a handler; default: ``fault`` with the error as reason."""
+        """A HAL error inside a handler: ``fault`` with the error as reason; an arm that does not
+        answer, or an error while already in ``fault``, ends in ``stopped`` instead."""
+        self._pending_entry = None
+        if self.state == "fault" or isinstance(exc, NotRespondingError):
+            self.fire("stop", f"{type(exc).__name__}: {exc}")
+            return
         try:
-            self._pending_entry = None
             self.fire("fault", f"{type(exc).__name__}: {exc}")
             self._run_entries()
         except HalError as again:
             # the fault state's own entry failed (arm gone): stop, logging why
-            self.fire("stop", f"{type(again).__name__} while handling a fault: {again}")
             self._pending_entry = None
+            self.fire("stop", f"{type(again).__name__} while handling a fault: {again}")
+
+    def on_fault(self) -> None:  # noqa: B027 - optional hook
+        """Called on entering ``fault``, before the arm is halted (subclasses drop plans)."""
+
+    def enter_fault(self) -> None:
+        """Halt the arm, clear its alarms and ``recover`` into ``RECOVERY_STATE`` (where the
+        machine brings the arm back to a safe posture); a fault raised in ``RECOVERY_STATE``
+        itself means the recovery failed, and the machine stops."""
+        last = self.log.events[-1] if self.log.events else None
+        self.fault_reason = last.reason if last else ""
+        self.on_fault()
+        if self.arm is None:
+            return
+        self.arm.stop()
+        if last is not None and last.src == self.RECOVERY_STATE:
+            self.fire("stop", f"recovery failed: {self.fault_reason}")
+            return
+        alarms = self.arm.alarms()
+        if alarms:
+            self.arm.clear_alarms()
+            self.decide("recover", "alarm cleared", alarms=[str(a) for a in alarms])
+        self.fire("recover", f"recovering from: {self.fault_reason}")

@@ -68,6 +68,7 @@ class PickAndPlace(MachineBase):
     """
 
     INITIAL: ClassVar[str] = "waiting"
+    RECOVERY_STATE: ClassVar[str] = "homing"
     STATES: ClassVar[list] = [
         "waiting", "perceiving", "planning",
         {"name": "executing", "children": ["move", "grip", "release"], "initial": "move"},
@@ -106,7 +107,6 @@ class PickAndPlace(MachineBase):
         self.deadline = 0.0
         self.pause_requested = False
         self.placed: list[int] = []
-        self.fault_reason = ""
         self._bricks: list[Located] = []
         self._tags: dict[int, list[Located]] = {}
         self._frames = 0
@@ -248,27 +248,6 @@ class PickAndPlace(MachineBase):
     def step_homing(self) -> None:
         if self.arm.is_done(self.motion):
             self.fire("homed", "at home")
-
-    def enter_fault(self) -> None:
-        last = self.log.events[-1] if self.log.events else None
-        reason = last.reason if last else ""
-        self.fault_reason = reason
-        self.arm.stop()
-        if last is not None and last.src == "homing":  # the recovery itself failed
-            self.fire("stop", f"recovery failed: {reason}")
-            return
-        alarms = self.arm.alarms()
-        if alarms:
-            self.arm.clear_alarms()
-            self.decide("recover", "alarm cleared", alarms=[str(a) for a in alarms])
-        self.fire("recover", f"recovering from: {reason}")
-
-    def handle_error(self, exc: Exception) -> None:
-        if self.state == "fault" or isinstance(exc, NotRespondingError):
-            self._pending_entry = None
-            self.fire("stop", f"{type(exc).__name__}: {exc}")
-            return
-        super().handle_error(exc)
 
     def summary(self) -> dict[str, Any]:
         """Bricks placed, skipped with reasons, and the current state."""

@@ -369,6 +369,7 @@ class TrackAndGrasp(MachineBase):
     """
 
     INITIAL: ClassVar[str] = "idle"
+    RECOVERY_STATE: ClassVar[str] = "returning"
     STATES: ClassVar[list] = [
         "idle", "returning", "searching", "tracking", "settling", "validating",
         {"name": "grasping", "children": ["orient", "approach", "close", "lift"],
@@ -849,27 +850,8 @@ class TrackAndGrasp(MachineBase):
         self._poll()
 
     # -- faults ------------------------------------------------------------------------------
-    def enter_fault(self) -> None:
-        last = self.log.events[-1] if self.log.events else None
-        reason = last.reason if last else ""
-        self.fault_reason = reason
-        self._resume = False
-        self.arm.stop()
-        if last is not None and last.src == "returning":  # the recovery itself failed
-            self.fire("stop", f"recovery failed: {reason}")
-            return
-        alarms = self.arm.alarms()
-        if alarms:
-            self.arm.clear_alarms()
-            self.decide("recover", "alarm cleared", alarms=[str(a) for a in alarms])
-        self.fire("recover", f"recovering from: {reason}")
-
-    def handle_error(self, exc: Exception) -> None:
-        if self.state == "fault" or isinstance(exc, NotRespondingError):
-            self._pending_entry = None
-            self.fire("stop", f"{type(exc).__name__}: {exc}")
-            return
-        super().handle_error(exc)
+    def on_fault(self) -> None:
+        self._resume = False  # after a recovery the machine waits in idle for go()
 
     def summary(self) -> dict[str, Any]:
         """Grasps, places, refusals with reasons, the last target and the current state."""
