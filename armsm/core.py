@@ -256,6 +256,17 @@ class MachineBase:
             self._pending_entry = None
             self.fire("stop", f"{type(again).__name__} while handling a fault: {again}")
 
+    def stop(self, reason: str = "stop requested") -> None:
+        """Halt the arm now and go to ``stopped`` (from any state); an arm that cannot be
+        halted is noted in the reason."""
+        self.now = self.clock.now()
+        if self.arm is not None:
+            try:
+                self.arm.stop()
+            except HalError as exc:
+                reason += f" (arm stop failed: {exc})"
+        self.fire("stop", reason)
+
     def on_fault(self) -> None:  # noqa: B027 - optional hook
         """Called on entering ``fault``, before the arm is halted (subclasses drop plans)."""
 

@@ -26,7 +26,6 @@ from calib.locate import Located, locate_bricks, locate_tracks
 from calib.table import TableCalibration
 from hal.arm import Arm, Motion
 from hal.clock import Clock
-from hal.errors import AlarmError, NotRespondingError
 from vision.bricks import BrickConfig, default_config, detect_bricks, tag_exclusions
 from vision.detect import DetectorSettings
 from vision.pipeline import VisionConfig, VisionStep
@@ -136,15 +135,6 @@ class PickAndPlace(MachineBase):
     def go(self) -> None:
         """Same as ``semaphore("green")``."""
         self.semaphore("green")
-
-    def stop(self, reason: str = "stop requested") -> None:  # noqa: D401 - a command
-        """Halt the arm now and go to ``stopped`` (from any state)."""
-        self.now = self.clock.now()
-        try:
-            self.arm.stop()
-        except (NotRespondingError, AlarmError) as exc:
-            reason += f" (arm stop failed: {exc})"
-        self.fire("stop", reason)
 
     # -- perceiving ----------------------------------------------------------------------------
     def enter_perceiving(self) -> None:

@@ -77,7 +77,7 @@ from hal.arm import Arm, Motion
 from hal.clock import Clock
 from hal.dofbot.kinematics import DofbotKinematics, hand_eye_matrix
 from hal.dofbot.preset import DOFBOT_PRO_TRACK, DofbotTrackPreset
-from hal.errors import AlarmError, NotRespondingError, UnreachableError
+from hal.errors import UnreachableError
 from vision.detect import DetectorSettings
 from vision.pipeline import VisionConfig, VisionStep
 from vision.tracks import TrackerConfig
@@ -457,15 +457,6 @@ class TrackAndGrasp(MachineBase):
         self._resume = True
         self.fire("start", "go")
         self._run_entries()
-
-    def stop(self, reason: str = "stop requested") -> None:  # noqa: D401 - a command
-        """Halt the arm now and go to ``stopped`` (from any state)."""
-        self.now = self.clock.now()
-        try:
-            self.arm.stop()
-        except (NotRespondingError, AlarmError) as exc:
-            reason += f" (arm stop failed: {exc})"
-        self.fire("stop", reason)
 
     # -- looking: vision every frame ---------------------------------------------------------
     def _see(self) -> bool:
