@@ -75,7 +75,7 @@ from armsm.servo import (
 )
 from hal.arm import Arm, Motion
 from hal.clock import Clock
-from hal.dofbot.kinematics import DofbotKinematics, hand_eye_matrix
+from hal.dofbot.kinematics import DofbotKinematics, camera_pose, hand_eye_matrix, hand_eye_pair
 from hal.dofbot.preset import DOFBOT_PRO_TRACK, DofbotTrackPreset
 from hal.errors import UnreachableError
 from vision.detect import DetectorSettings
@@ -243,25 +243,33 @@ def locate(config: TrackConfig, kin: DofbotKinematics, joints, pixel, depth_mm: 
     """Pixel + depth (mm along the optical axis) -> camera point (intrinsics) -> arm frame (FK
     of ``joints`` and the hand-eye transform; or the 4x4 ``camera`` pose when given) -> grasp
     point (offsets, z correction)."""
+    cam = camera if camera is not None else kin.camera_matrix(
+        joints, hand_eye_matrix(config.hand_eye_rx_deg, config.hand_eye_t_mm))
+    return _locate_at(config, hand_eye_pair(cam), pixel, depth_mm)
+
+
+def _locate_at(config: TrackConfig, pose, pixel, depth_mm: float) -> GraspTarget:
+    """``locate`` with the camera pose as a (rotation, origin mm) pair of plain floats."""
     fx, fy, cx, cy = config.camera
     u, v = float(pixel[0]), float(pixel[1])
     z = float(depth_mm)
-    pc = np.array([(u - cx) / fx * z, (v - cy) / fy * z, z, 1.0])
-    cam = camera if camera is not None else kin.camera_matrix(
-        joints, hand_eye_matrix(config.hand_eye_rx_deg, config.hand_eye_t_mm))
-    pa = (cam @ pc)[:3]
-    return grasp_at(config, (u, v), z, pc[:3], pa)
+    pc = ((u - cx) / fx * z, (v - cy) / fy * z, z)
+    (r0, r1, r2), o = pose
+    pa = (r0[0] * pc[0] + r0[1] * pc[1] + r0[2] * pc[2] + o[0],
+          r1[0] * pc[0] + r1[1] * pc[1] + r1[2] * pc[2] + o[1],
+          r2[0] * pc[0] + r2[1] * pc[1] + r2[2] * pc[2] + o[2])
+    return grasp_at(config, (u, v), z, pc, pa)
 
 
 def grasp_at(config: TrackConfig, pixel, depth_mm: float, camera_mm, arm_mm) -> GraspTarget:
     """The grasp target for the arm-frame point ``arm_mm`` (offsets, z correction)."""
-    pa = np.asarray(arm_mm, float)
-    x, y, zz = (pa + np.asarray(config.offset_mm, float)).tolist()
+    pa = (float(arm_mm[0]), float(arm_mm[1]), float(arm_mm[2]))
+    off = config.offset_mm
+    x, y, zz = pa[0] + float(off[0]), pa[1] + float(off[1]), pa[2] + float(off[2])
     dist = math.hypot(x, y)
     zz = zz + (dist - config.z_ref_radius_mm) * config.z_gain - config.grasp_below_top_mm
     return GraspTarget((float(pixel[0]), float(pixel[1])), float(depth_mm),
-                       tuple(float(c) for c in camera_mm[:3]), tuple(pa.tolist()), (x, y, zz),
-                       dist)
+                       tuple(float(c) for c in camera_mm[:3]), pa, (x, y, zz), dist)
 
 
 @dataclass(frozen=True)
@@ -297,64 +305,90 @@ class ArmMotion:
                 f"{self.n} frames")
 
 
+def _line(t, p):
+    """Least-squares line through 3-d points ``p`` against times ``t`` (plain floats): (mean
+    time, sum of squared centred times, mean point, velocity, residuals)."""
+    n = len(t)
+    tm = sum(t) / n
+    mx = my = mz = 0.0
+    for x, y, z in p:
+        mx += x
+        my += y
+        mz += z
+    mx, my, mz = mx / n, my / n, mz / n
+    tc = [x - tm for x in t]
+    den = vx = vy = vz = 0.0
+    for c, (x, y, z) in zip(tc, p):
+        den += c * c
+        vx += c * (x - mx)
+        vy += c * (y - my)
+        vz += c * (z - mz)
+    if den > 0:  # (times are strictly increasing here; a single instant has no velocity)
+        vx, vy, vz = vx / den, vy / den, vz / den
+    res = [(x - mx - c * vx, y - my - c * vy, z - mz - c * vz) for c, (x, y, z) in zip(tc, p)]
+    return tm, den, (mx, my, mz), (vx, vy, vz), res
+
+
+def _noise(config: TrackConfig, res, a, dof: int) -> tuple[float, float]:
+    """(lateral, axial) per-frame std (mm) from line-fit residuals, floored; ``a`` the axis."""
+    ax, ay, az = a
+    ss_ax = ss_lat = 0.0
+    for rx, ry, rz in res:
+        d = rx * ax + ry * ay + rz * az
+        lx, ly, lz = rx - d * ax, ry - d * ay, rz - d * az
+        ss_ax += d * d
+        ss_lat += lx * lx + ly * ly + lz * lz
+    return (max(config.lateral_sigma_floor_mm, math.sqrt(ss_lat / (2 * dof))),
+            max(config.depth_sigma_floor_mm, math.sqrt(ss_ax / dof)))
+
+
+def _split(vec, a) -> tuple[float, float]:
+    """(signed component along ``a``, norm of the rest) of a 3-vector."""
+    d = vec[0] * a[0] + vec[1] * a[1] + vec[2] * a[2]
+    return d, math.sqrt((vec[0] - d * a[0]) ** 2 + (vec[1] - d * a[1]) ** 2
+                        + (vec[2] - d * a[2]) ** 2)
+
+
 def fit_motion(config: TrackConfig, times, points, axis) -> ArmMotion | None:
     """``ArmMotion`` from arm-frame points (N x 3 mm) at ``times`` (s) with the camera's optical
     axis ``axis`` (unit, arm frame) at the latest one; None: fewer than ``min_depth_frames``
-    points or a span under 80 % of ``settle_s``."""
+    points or a span under 80 % of ``settle_s``. Plain floats: the window is ~10 points, where
+    numpy's per-call overhead dominates."""
     n = len(times)
     if n < max(3, config.min_depth_frames):
         return None
-    t = np.asarray(times, float)
-    span = float(t[-1] - t[0])
+    t = [float(x) for x in times]
+    span = t[-1] - t[0]
     if span < 0.8 * config.settle_s:
         return None
-    p = np.asarray(points, float)
-    a = np.asarray(axis, float)
-    tc = t - t.mean()
-    den = float(tc @ tc)
-    pm = p.mean(axis=0)
-    vel = (tc @ (p - pm)) / den
-    res = p - pm - np.outer(tc, vel)
-    r_ax = res @ a
-    r_lat = res - np.outer(r_ax, a)
-    dof = n - 2
-    s_ax = max(config.depth_sigma_floor_mm, math.sqrt(float(r_ax @ r_ax) / dof))
-    s_lat = max(config.lateral_sigma_floor_mm,
-                math.sqrt(float(np.sum(r_lat * r_lat)) / (2 * dof)))
-    v_ax = float(vel @ a)
-    v_lat = float(np.linalg.norm(vel - v_ax * a))
-    k = config.still_sigmas / math.sqrt(den)
-    point = pm + vel * (t[-1] - t.mean())
-    return ArmMotion(tuple(point.tolist()), tuple(vel.tolist()), v_lat, abs(v_ax),
-                     s_lat / math.sqrt(den), s_ax / math.sqrt(den), v_lat + k * s_lat,
+    p = [(float(q[0]), float(q[1]), float(q[2])) for q in points]
+    a = (float(axis[0]), float(axis[1]), float(axis[2]))
+    tm, den, pm, vel, res = _line(t, p)
+    s_lat, s_ax = _noise(config, res, a, n - 2)
+    v_ax, v_lat = _split(vel, a)
+    sd = math.sqrt(den)
+    k = config.still_sigmas / sd
+    dt = t[-1] - tm
+    point = (pm[0] + vel[0] * dt, pm[1] + vel[1] * dt, pm[2] + vel[2] * dt)
+    return ArmMotion(point, vel, v_lat, abs(v_ax), s_lat / sd, s_ax / sd, v_lat + k * s_lat,
                      abs(v_ax) + k * s_ax, n, span, _recent_ok(config, t, p, a))
 
 
-def _recent_ok(config: TrackConfig, t: np.ndarray, p: np.ndarray, a: np.ndarray,
-               m: int = 3) -> bool:
+def _recent_ok(config: TrackConfig, t, p, a, m: int = 3) -> bool:
     """Change test: the mean of the newest ``m`` points must sit where the earlier ones sat
     (their mean; the residual noise of a line through them, floored, gives the std), within
     ``still_sigmas`` std, across and along the view apart. The line fit over the whole window
-    dilutes a creep that began a few frames ago; this does not."""
+    dilutes a creep that began a few frames ago; this does not. ``t``, ``p``, ``a``: plain
+    floats (times, 3-tuples, the unit axis)."""
     if len(t) < m + 4:
         return True
     t0, p0, p1 = t[:-m], p[:-m], p[-m:]
-    tm = t0.mean()
-    tc = t0 - tm
-    den = float(tc @ tc)
-    pm = p0.mean(axis=0)
-    vel = (tc @ (p0 - pm)) / den
-    res = p0 - pm - np.outer(tc, vel)
-    dof = len(t0) - 2
-    r_ax = res @ a
-    s_ax = max(config.depth_sigma_floor_mm, math.sqrt(float(r_ax @ r_ax) / dof))
-    r_lat = res - np.outer(r_ax, a)
-    s_lat = max(config.lateral_sigma_floor_mm,
-                math.sqrt(float(np.sum(r_lat * r_lat)) / (2 * dof)))
-    d = p1.mean(axis=0) - pm  # "still" predicts the newest points where the earlier ones sat
+    _, _, pm, _, res = _line(t0, p0)
+    s_lat, s_ax = _noise(config, res, a, len(t0) - 2)
+    d = (sum(q[0] for q in p1) / m - pm[0], sum(q[1] for q in p1) / m - pm[1],
+         sum(q[2] for q in p1) / m - pm[2])  # "still" predicts them where the earlier ones sat
     scale = math.sqrt(1.0 / m + 1.0 / len(t0))
-    d_ax = float(d @ a)
-    d_lat = float(np.linalg.norm(d - d_ax * a))
+    d_ax, d_lat = _split(d, a)
     k = config.still_sigmas
     return d_lat < k * s_lat * scale and abs(d_ax) < k * s_ax * scale
 
@@ -440,7 +474,8 @@ class TrackAndGrasp(MachineBase):
         self._servo_t: float | None = None
         self._hand_eye = hand_eye_matrix(self.config.hand_eye_rx_deg, self.config.hand_eye_t_mm)
         self._q: tuple[float, ...] | None = None        # joints read back at this frame
-        self._cam: np.ndarray | None = None              # camera pose at this frame
+        self._he_pair = hand_eye_pair(self._hand_eye)
+        self._pose: tuple | None = None                  # camera (rotation, origin mm) now
         self._pixel: tuple[float, float] | None = None   # raw detection centre this frame
         self._point: GraspTarget | None = None           # the tag located this frame
         self._serial: Any = None
@@ -502,7 +537,7 @@ class TrackAndGrasp(MachineBase):
             self._pixel = self._gated
             self.error_px = pixel_error(self._pixel, self.config.image_centre_px)
             self._q = tuple(float(v) for v in self.arm.joints())
-            self._cam = self.kin.camera_matrix(self._q, self._hand_eye)
+            self._pose = self._camera_pose(self._q)
             self._point, self._motion = None, None
             self._servo()
         return True
@@ -514,7 +549,7 @@ class TrackAndGrasp(MachineBase):
         a new track serial starts a new window)."""
         tr = self.track
         self._q = tuple(float(v) for v in self.arm.joints())
-        self._cam = self.kin.camera_matrix(self._q, self._hand_eye)
+        self._pose = pose = self._camera_pose(self._q)
         if tr.serial != self._serial:
             self._serial = tr.serial
             self._window = []
@@ -522,15 +557,23 @@ class TrackAndGrasp(MachineBase):
         if tr.depth is not None and tr.depth.valid:
             self._last_depth = float(tr.depth.mm)
             self._depth_t = t
-            self._point = locate(self.config, self.kin, self._q, self._pixel, tr.depth.mm,
-                                 camera=self._cam)
+            self._point = _locate_at(self.config, pose, self._pixel, tr.depth.mm)
             self._window.append((t, self._point.arm_mm))
         horizon = t - self.config.settle_s - 1e-6
         while self._window and self._window[0][0] < horizon:
             self._window.pop(0)
+        r = pose[0]
         self._motion = fit_motion(self.config, [w[0] for w in self._window],
-                                  [w[1] for w in self._window], self._cam[:3, 2]) \
+                                  [w[1] for w in self._window], (r[0][2], r[1][2], r[2][2])) \
             if self._point is not None else None
+
+    def _camera_pose(self, q) -> tuple:
+        """The camera's optical frame at servo angles ``q`` as (rotation, origin mm), plain
+        floats: the closed-form FK (``hal.dofbot.kinematics.camera_pose``) for the DOFBOT
+        model, else the kinematics' own ``camera_matrix``."""
+        if type(self.kin).camera_matrix is DofbotKinematics.camera_matrix:
+            return camera_pose(q, self._he_pair)
+        return hand_eye_pair(self.kin.camera_matrix(q, self._hand_eye))
 
     def _lost(self) -> bool:
         """True (and ``lost`` fired) when the tag has not been seen for ``tag_lost_s`` (a track
@@ -578,22 +621,24 @@ class TrackAndGrasp(MachineBase):
         ``max_travel_deg`` of the anchor and the servo limits. None: nothing to send (error
         within the PID deadband, or a singular Jacobian)."""
         cfg = self.config
-        q, cam = self._q, self._cam
+        q, pose = self._q, self._pose
         p = self._point.arm_mm if self._point is not None else \
-            locate(cfg, self.kin, q, self._pixel, self._last_depth, camera=cam).arm_mm
-        p = np.asarray(p, float)
+            _locate_at(cfg, pose, self._pixel, self._last_depth).arm_mm
         v = self._lead_velocity()
         if v is not None and cfg.servo_lead_s > 0:
-            p = p + v * cfg.servo_lead_s
-        uv = self._project(p, cam)
-        err = np.subtract(uv, cfg.image_centre_px)
+            lead = cfg.servo_lead_s
+            p = (p[0] + v[0] * lead, p[1] + v[1] * lead, p[2] + v[2] * lead)
+        uv = self._project(p, pose)
+        err = (uv[0] - cfg.image_centre_px[0], uv[1] - cfg.image_centre_px[1])
         db = cfg.pid_x.deadband_px
         if abs(err[0]) <= db and abs(err[1]) <= db:
             return None
+        ql = list(q)
+
         def project(j):
-            if j == list(q):
+            if j == ql:
                 return uv
-            return self._project(p, self.kin.camera_matrix(j, self._hand_eye))
+            return self._project(p, self._camera_pose(j))
 
         jac = image_jacobian(project, q, cfg.mapping)
         step = centring_step(err, jac, gain=cfg.servo_gain, max_step_deg=cfg.max_step_deg)
@@ -610,24 +655,25 @@ class TrackAndGrasp(MachineBase):
             out[i] = min(hi, max(lo, q[i] + inc[i]))
         return tuple(out)
 
-    def _lead_velocity(self) -> np.ndarray | None:
+    def _lead_velocity(self) -> tuple[float, float, float] | None:
         """Arm-frame velocity (mm/s) for the feed-forward: a line through the newest
         ``lead_frames`` located points (short, so that it lets go within ~0.1 s of a stop and
         the arm does not overshoot; the noise it lets through is ~0.2 mm/s here)."""
         w = self._window[-self.config.lead_frames:]
         if len(w) < max(3, self.config.lead_frames) or self._point is None:
             return None
-        t = np.array([x[0] for x in w])
-        p = np.array([x[1] for x in w])
-        tc = t - t.mean()
-        den = float(tc @ tc)
-        return None if den <= 0 else (tc @ (p - p.mean(axis=0))) / den
+        _, den, _, vel, _ = _line([x[0] for x in w], [x[1] for x in w])
+        return None if den <= 0 else vel
 
-    def _project(self, p, cam) -> tuple[float, float]:
+    def _project(self, p, pose) -> tuple[float, float]:
+        """Pixel of the arm-frame point ``p`` (mm) for the camera ``pose`` (rotation, origin)."""
         fx, fy, cx, cy = self.config.camera
-        r, o = cam[:3, :3], cam[:3, 3]
-        pc = r.T @ (np.asarray(p, float) - o)
-        return fx * pc[0] / pc[2] + cx, fy * pc[1] / pc[2] + cy
+        r, o = pose
+        d0, d1, d2 = p[0] - o[0], p[1] - o[1], p[2] - o[2]
+        x = r[0][0] * d0 + r[1][0] * d1 + r[2][0] * d2
+        y = r[0][1] * d0 + r[1][1] * d1 + r[2][1] * d2
+        z = r[0][2] * d0 + r[1][2] * d1 + r[2][2] * d2
+        return fx * x / z + cx, fy * y / z + cy
 
     def _reset_servo(self) -> None:
         self.pid_x.reset()

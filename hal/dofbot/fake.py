@@ -31,6 +31,7 @@ from hal.fake import FakeCommand
 
 GRIPPER_ANGLES = {"open": 30.0, "close": 125.0, "off": 90.0, "release": 90.0}
 SPANS = (180.0, 180.0, 180.0, 180.0, 270.0, 180.0)
+_NAMES = [f"s{i}" for i in range(1, 7)]
 
 
 @dataclass
@@ -111,6 +112,8 @@ class FakeDofbot(Arm):
             s.duration = 0.0
 
     def _advance(self) -> None:
+        if not self._scheduled:
+            return
         now = self.clock.now()
         due = [(t, c) for t, c in self._scheduled if t <= now]
         if due:
@@ -122,7 +125,7 @@ class FakeDofbot(Arm):
         """The six servo angles now (deg)."""
         self._advance()
         t = self.clock.now() if self._stalled_at is None else self._stalled_at
-        return tuple(s.at(t) for s in self._servos)
+        return tuple([s.at(t) for s in self._servos])
 
     def planned(self) -> tuple[float, ...]:
         """Where each servo was last sent (deg)."""
@@ -196,7 +199,7 @@ class FakeDofbot(Arm):
         if len(vals) not in (5, 6):
             raise UnreachableError(f"the DOFBOT takes 5 or 6 servo angles, got {len(vals)}",
                                    limit="joints")
-        check_finite(vals, [f"s{i}" for i in range(1, len(vals) + 1)])
+        check_finite(vals, _NAMES[:len(vals)])
         for i, v in enumerate(vals):
             if not 0.0 <= v <= SPANS[i]:
                 raise UnreachableError(f"servo {i + 1} would be {v:g} deg, outside "

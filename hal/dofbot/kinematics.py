@@ -222,6 +222,68 @@ def _chain(servos: Sequence[float]) -> list[tuple[_Mat, _Vec]]:
     return out
 
 
+# The camera's pose in closed form: joint 1 turns about z, joints 2-4 about their frames' x
+# (Arm4's fixed roll is about x too) and every origin offset along x is along those axes, so the
+# grip-point frame with servo 5 at 90 is Rz(q1) Rx(q2 + q3 + roll4 + q4) and its origin
+# Rz(q1) applied to a planar sum. One pass of a few sines instead of five matrix products.
+assert CHAIN[0].axis == (0.0, 0.0, 1.0) and CHAIN[0].xyz[:2] == (0.0, 0.0)
+assert all(CHAIN[i].rpy == (0.0, 0.0, 0.0) for i in (0, 1, 2))
+assert CHAIN[3].rpy[1:] == (0.0, 0.0)
+_CAM_BASE_Z = CHAIN[0].xyz[2] + CHAIN[1].xyz[2]
+_CAM_X = CHAIN[1].xyz[0] + CHAIN[2].xyz[0] + CHAIN[3].xyz[0]
+_CAM_L1 = (CHAIN[2].xyz[1], CHAIN[2].xyz[2])  # in Arm2's frame (y, z)
+_CAM_L2 = (CHAIN[3].xyz[1], CHAIN[3].xyz[2])  # in Arm3's frame
+_CAM_TOOL = (CHAIN[4].xyz[0] + GRIP_POINT_M[0], CHAIN[4].xyz[1] + GRIP_POINT_M[1],
+             CHAIN[4].xyz[2] + GRIP_POINT_M[2])  # grip point in Arm4's frame (servo 5 at 90)
+_DEG = math.pi / 180.0
+
+
+def _grip_pose_s5_90(s1: float, s2: float, s3: float, s4: float) -> tuple[_Mat, _Vec]:
+    """(rotation, position in m) of the gripping-point frame with servo 5 at 90 (deg in):
+    the same frame as ``_chain(...)[-1]`` for s5 = 90, in closed form."""
+    q1 = (s1 - 90.0) * _DEG
+    a2 = (s2 - 90.0) * _DEG
+    a3 = a2 + (s3 - 90.0) * _DEG
+    a4 = a3 + _RPY4 + (s4 - 90.0) * _DEG
+    c2, n2 = math.cos(a2), math.sin(a2)
+    c3, n3 = math.cos(a3), math.sin(a3)
+    c4, n4 = math.cos(a4), math.sin(a4)
+    tx, ty, tz = _CAM_TOOL
+    # the arm's plane (local x, y, z before the base yaw)
+    lx = _CAM_X + tx
+    ly = (c2 * _CAM_L1[0] - n2 * _CAM_L1[1] + c3 * _CAM_L2[0] - n3 * _CAM_L2[1]
+          + c4 * ty - n4 * tz)
+    lz = (_CAM_BASE_Z + n2 * _CAM_L1[0] + c2 * _CAM_L1[1] + n3 * _CAM_L2[0] + c3 * _CAM_L2[1]
+          + n4 * ty + c4 * tz)
+    c1, n1 = math.cos(q1), math.sin(q1)
+    r = ((c1, -n1 * c4, n1 * n4),
+         (n1, c1 * c4, -c1 * n4),
+         (0.0, n4, c4))
+    return r, (c1 * lx - n1 * ly, n1 * lx + c1 * ly, lz)
+
+
+def camera_pose(servos: Sequence[float], hand_eye) -> tuple[_Mat, _Vec]:
+    """(rotation, origin in mm) of the camera's optical frame in the arm frame, plain floats:
+    the gripping-point frame at servos s1..s4 (servo 5 at 90) times ``hand_eye`` (4x4, mm; or
+    a ``(rotation, translation)`` pair of plain floats). No input checks (``camera_matrix``
+    has them)."""
+    r, p = _grip_pose_s5_90(servos[0], servos[1], servos[2], servos[3])
+    if isinstance(hand_eye, tuple) and len(hand_eye) == 2:
+        hr, ht = hand_eye
+    else:
+        hr, ht = hand_eye_pair(hand_eye)
+    d = _apply(r, ht)
+    return _mul(r, hr), (p[0] * 1000.0 + d[0], p[1] * 1000.0 + d[1], p[2] * 1000.0 + d[2])
+
+
+def hand_eye_pair(hand_eye) -> tuple[_Mat, _Vec]:
+    """A 4x4 hand-eye transform as a (rotation, translation) pair of plain floats."""
+    h = np.asarray(hand_eye, dtype=float)
+    return _as_tuple(h[:3, :3]), tuple(float(v) for v in h[:3, 3])  # type: ignore[return-value]
+
+_SEED_HAND_EYE = hand_eye_pair(hand_eye_matrix())
+
+
 # ----------------------------------------------------------------------------- limits
 
 
@@ -399,10 +461,10 @@ class DofbotKinematics:
         so servo 5 (the wrist roll) does not move it: the gripping-point frame is taken with
         servo 5 at 90, as the vendor does while tracking.
         """
-        s = list(_servo5(servos))
-        s[4] = 90.0
-        he = hand_eye_matrix() if hand_eye is None else np.asarray(hand_eye, dtype=float)
-        return self.tool_matrix(s) @ he
+        s = _servo5(servos)
+        he = _SEED_HAND_EYE if hand_eye is None else hand_eye_pair(hand_eye)
+        r, o = camera_pose(s, he)
+        return np.array([[*r[0], o[0]], [*r[1], o[1]], [*r[2], o[2]], [0.0, 0.0, 0.0, 1.0]])
 
     # -- inverse ----------------------------------------------------------------------------
     def inverse(self, x: float, y: float, z: float, roll: float = 0.0, *,
