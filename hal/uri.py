@@ -65,6 +65,22 @@ def parse_uri(uri: str) -> DeviceUri:
     return DeviceUri(raw=uri, scheme=scheme, target=target, options=options)
 
 
+def serial_target(uri: DeviceUri, rest: dict[str, str], example: str) -> str:
+    """The serial port of a ``<arm>+serial://`` URI: a device path, or any pyserial URL
+    (``socket://h:p``, ``spy://...``) to which the options the driver did not take (``rest``)
+    are handed back; for a plain path, leftover options are an error. ``example`` is shown when
+    no port is given."""
+    target = uri.target
+    if not target:
+        raise UriError(f"{uri.raw}: no serial port given (e.g. {example})")
+    if "://" in target:
+        if rest:
+            target += "?" + "&".join(f"{k}={v}" for k, v in rest.items())
+    elif rest:
+        raise UriError(f"{uri.raw}: unknown option(s) {', '.join(sorted(rest))}")
+    return target
+
+
 def parse_bool(text: str) -> bool:
     """``1/true/yes/on`` or ``0/false/no/off`` (case-insensitive)."""
     t = text.strip().lower()

@@ -45,7 +45,7 @@ from hal.errors import (
     ProtocolError,
     UriError,
 )
-from hal.uri import DeviceUri, parse_bool
+from hal.uri import DeviceUri, parse_bool, serial_target
 
 _MODE_CODES = {"movj": p.PtpMode.MOVJ_XYZ, "movl": p.PtpMode.MOVL_XYZ, "jump": p.PtpMode.JUMP_XYZ}
 _GRIP_PARAMS = {"open": (1, 0), "close": (1, 1), "off": (0, 0)}
@@ -422,14 +422,7 @@ def open_serial(uri: DeviceUri) -> DobotArm:
     handed to that URL.
     """
     cfg, known, rest = _config_options(uri, {"baud": int})
-    target = uri.target
-    if not target:
-        raise UriError(f"{uri.raw}: no serial port given (e.g. dobot+serial:///dev/ttyUSB0)")
-    if "://" in target:
-        if rest:
-            target += "?" + "&".join(f"{k}={v}" for k, v in rest.items())
-    elif rest:
-        raise UriError(f"{uri.raw}: unknown option(s) {', '.join(sorted(rest))}")
+    target = serial_target(uri, rest, "dobot+serial:///dev/ttyUSB0")
     link = SerialLink(target, baudrate=known.get("baud", 115200), timeout=cfg.timeout)
     try:
         return DobotArm(link, cfg)

@@ -39,7 +39,7 @@ from hal.errors import (
     UnreachableError,
     UriError,
 )
-from hal.uri import DeviceUri
+from hal.uri import DeviceUri, serial_target
 
 GRIPPER = 6
 
@@ -446,14 +446,7 @@ def open_serial(uri: DeviceUri) -> DofbotArm:
     driver does not know are handed to that URL."""
     cfg, known, rest = _driver_options(uri, {"baud": int, "timeout": float, "retries": int},
                                        "dofbot-se")
-    target = uri.target
-    if not target:
-        raise UriError(f"{uri.raw}: no serial port given (e.g. dofbot+serial:///dev/ttyUSB0)")
-    if "://" in target:
-        if rest:
-            target += "?" + "&".join(f"{k}={v}" for k, v in rest.items())
-    elif rest:
-        raise UriError(f"{uri.raw}: unknown option(s) {', '.join(sorted(rest))}")
+    target = serial_target(uri, rest, "dofbot+serial:///dev/ttyUSB0")
     timeout = known.get("timeout", 0.2)
     retries = known.get("retries", 2)
     if not timeout > 0 or retries < 0:
