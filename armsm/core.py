@@ -121,6 +121,10 @@ class MachineBase:
         self.entered_at = self.now
         self.frame: Any = None
         self.steps = 0
+        #: work cycles completed: the machine is back where a cycle starts (pick: homed after
+        #: carrying out a plan, finding nothing to do, or recovering from a fault; track: back
+        #: at the recognition posture after placing a tag, or at rest after a fault)
+        self.cycles = 0
         self._pending_entry: str | None = None
         self._transition_listeners: list[Callable[[Event], None]] = []
         self._decision_listeners: list[Callable[[Event], None]] = []

@@ -31,7 +31,7 @@ from calib.table import TableCalibration
 from hal.arm import Arm, Motion
 from hal.clock import Clock
 from vision.bricks import BrickConfig, default_config
-from vision.detect import DetectorSettings
+from vision.detect import DetectorConfig
 from vision.pipeline import VisionConfig
 
 
@@ -49,7 +49,7 @@ class PickMachineConfig:
 
     pick: PickConfig = field(default_factory=PickConfig)
     vision: VisionConfig = field(default_factory=lambda: VisionConfig(
-        detector=DetectorSettings(quad_decimate=1.0, quad_sigma=0.8), roi_tracking=False))
+        detector=DetectorConfig(quad_decimate=1.0, quad_sigma=0.8), roi_tracking=False))
     bricks: BrickConfig = field(default_factory=default_config)
     perceive_frames: int = 5
     min_seen: int = 3
@@ -261,6 +261,7 @@ class PickAndPlace(MachineBase):
 
     def step_homing(self) -> None:
         if self.arm.is_done(self.motion):
+            self.cycles += 1
             self.fire("homed", "at home")
 
     def summary(self) -> dict[str, Any]:

@@ -88,7 +88,7 @@ from hal.clock import Clock
 from hal.dofbot.kinematics import DofbotKinematics, camera_pose, hand_eye_matrix, hand_eye_pair
 from hal.dofbot.preset import DOFBOT_PRO_TRACK, DofbotTrackPreset
 from hal.errors import UnreachableError
-from vision.detect import DetectorSettings
+from vision.detect import DetectorConfig
 from vision.pipeline import VisionConfig, VisionStep
 from vision.tracks import TrackerConfig
 
@@ -171,8 +171,8 @@ class TrackConfig:
     lift_servo2: float = 120.0
     after_release_servo2: float = 90.0
     vision: VisionConfig = field(default_factory=lambda: VisionConfig(
-        detector=DetectorSettings(quad_decimate=2.0, quad_sigma=0.0, refine_edges=True,
-                                  decode_sharpening=0.25),
+        detector=DetectorConfig(quad_decimate=2.0, quad_sigma=0.0, refine_edges=True,
+                                decode_sharpening=0.25),
         tracker=TrackerConfig(q_px2_s3=20.0)))
     tag_lost_s: float = 0.5
     camera_timeout_s: float = 1.0
@@ -222,10 +222,10 @@ class TrackConfig:
             gripper_release=preset.gripper_release, lift_servo2=g.lift_servo2,
             after_release_servo2=g.after_release_servo2,
             vision=VisionConfig(
-                detector=DetectorSettings(family=d.family, quad_decimate=d.quad_decimate,
-                                          quad_sigma=d.quad_sigma,
-                                          refine_edges=bool(d.refine_edges),
-                                          decode_sharpening=d.decode_sharpening),
+                detector=DetectorConfig(family=d.family, quad_decimate=d.quad_decimate,
+                                        quad_sigma=d.quad_sigma,
+                                        refine_edges=bool(d.refine_edges),
+                                        decode_sharpening=d.decode_sharpening),
                 tracker=TrackerConfig(q_px2_s3=20.0)),
         )
         kw.update(overrides)
@@ -346,7 +346,7 @@ class TrackAndGrasp(MachineBase):
         self.config = config or TrackConfig.from_preset()
         super().__init__(clock or arm.clock, log, self.config.timeouts)
         self.arm = arm
-        self.kin = kinematics or getattr(arm, "kin", None) or DofbotKinematics()
+        self.kin = kinematics or arm.kin or DofbotKinematics()
         self.vision = vision or VisionStep(self.config.vision)
         self.pid_x = Pid(self.config.pid_x)
         self.pid_y = Pid(self.config.pid_y)
@@ -366,6 +366,7 @@ class TrackAndGrasp(MachineBase):
         self.placed = 0
         self.refusals: list[dict] = []
         self._resume = True
+        self._cycle_open = False  # a tag was grasped since the last return
         self._last_frame_t = self.now
         self._last_vision_t: float | None = None
         self._seen_t = self.now
@@ -780,6 +781,7 @@ class TrackAndGrasp(MachineBase):
         self.grasp_servos = (s[0], s[1], s[2], s[3], wrist, self.config.gripper_open)
         self.target, self.wrist = target, wrist
         self.grasps += 1
+        self._cycle_open = True
         self.decide("grasp", f"tag {self.target_id} at {target.distance_mm:.0f} mm, depth "
                              f"{target.depth_mm:.0f} mm, wrist {wrist:.1f} deg",
                     tag=self.target_id, servos=self.grasp_servos, **target.as_dict())
@@ -803,9 +805,8 @@ class TrackAndGrasp(MachineBase):
         self._begin(self.arm.move_joints(self.command))
 
     def _gripper(self, angle: float) -> None:
-        fn = getattr(self.arm, "gripper_angle", None)
-        if fn is not None:
-            motion = fn(angle)
+        if "gripper-angle" in self.arm.capabilities:
+            motion = self.arm.gripper_angle(angle)
         else:
             motion = self.arm.gripper("close" if angle >= self.config.gripper_grasp else "open")
         self.command = (*self.command[:5], float(angle))
@@ -833,9 +834,13 @@ class TrackAndGrasp(MachineBase):
                                    f"{self.deadline - self.motion.started:.1f} s")
             return
         if self._resume:
+            if self._cycle_open:  # back from placing a tag: that cycle is complete
+                self.cycles += 1
             self.fire("ready", "at the recognition posture")
         else:
+            self.cycles += 1
             self.fire("rest", "at the recognition posture after a fault; go() to resume")
+        self._cycle_open = False
 
     def enter_grasping_orient(self) -> None:
         self._joints((*self.command[:4], self.wrist, self.config.gripper_open))

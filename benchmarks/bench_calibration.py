@@ -25,7 +25,7 @@ import numpy as np  # noqa: E402
 
 from calib.files import CameraModel  # noqa: E402
 from calib.table import calibrate_table, layout_from_dict  # noqa: E402
-from vision.detect import DetectorSettings, TagDetector  # noqa: E402
+from vision.detect import DetectorConfig, TagDetector  # noqa: E402
 from vision.render import Effects, PinholeCamera, Scene, Tag, overhead_pose, render  # noqa: E402
 
 LAYOUT = layout_from_dict({
@@ -68,7 +68,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenes", type=int, default=5, help="rendered scenes per condition")
     args = ap.parse_args()
-    det = TagDetector(DetectorSettings(quad_decimate=1.0))
+    det = TagDetector(DetectorConfig(quad_decimate=1.0))
     print(f"localisation error of 15 test tags x {args.scenes} scenes, mm (mean / max)")
     print(f"{'tilt':>5} {'distortion':>10} | {'seed':>13} | {'projective':>13} | "
           f"{'projective + K':>14}")

@@ -23,7 +23,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np  # noqa: E402
 
-from vision.detect import DetectorSettings, TagDetector  # noqa: E402
+from vision.detect import DetectorConfig, TagDetector  # noqa: E402
 from vision.pipeline import VisionConfig, VisionStep  # noqa: E402
 from vision.render import Effects, PinholeCamera, Scene, Tag, overhead_pose, render  # noqa: E402
 
@@ -69,7 +69,7 @@ def compare(frames: list[tuple], reps: int) -> dict:
     methods); the calls on one frame run in a rotating order. On the first pass also counts the
     ROI steps' detections lost/extra against the raw full-frame detector on the same frames and
     their largest centre and corner differences (px)."""
-    detector = TagDetector(DetectorSettings())
+    detector = TagDetector(DetectorConfig())
     names = ("raw", "off", "crop", "mask")
     secs: dict[str, list[float]] = {k: [] for k in names}
     overhead: list[float] = []  # step (ROI off) minus its grey conversion + detection, s
@@ -135,7 +135,7 @@ def main() -> None:
     ap.add_argument("--noise", type=float, default=1.5, help="image noise sigma, grey levels")
     ap.add_argument("--reps", type=int, default=2, help="timed passes over each sequence")
     args = ap.parse_args()
-    settings = DetectorSettings()
+    settings = DetectorConfig()
     print(f"640x480, noise {args.noise:g} grey levels, {args.frames} frames per sequence, "
           f"{args.reps} timed passes; detector {settings}")
     cfg = VisionConfig()

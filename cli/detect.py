@@ -16,7 +16,7 @@ import cv2
 import numpy as np
 
 from calib.files import load_camera
-from vision.detect import FAMILIES, DetectorSettings, TagDetection, TagDetector
+from vision.detect import FAMILIES, DetectorConfig, TagDetection, TagDetector
 
 
 def read_gray(path: str) -> np.ndarray:
@@ -87,7 +87,7 @@ def detect(images: tuple[str, ...], as_json: bool, family: str, decimate: float,
         if np.any(np.abs(model.distortion) > 1e-12):
             click.echo("armsm: warning: the pose ignores lens distortion "
                        "(detect on rectified images for an exact pose)", err=True)
-    detector = TagDetector(DetectorSettings(
+    detector = TagDetector(DetectorConfig(
         family=family, quad_decimate=decimate, quad_sigma=sigma,
         refine_edges=not no_refine_edges, decode_sharpening=sharpening,
     ))

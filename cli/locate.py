@@ -31,10 +31,10 @@ def locate(source: str, table_path: str, height_mm: float, tag_height_mm: float,
     from calib.table import load_table
     from cli.detect import read_gray
     from vision.bricks import default_config, detect_bricks, tag_exclusions
-    from vision.detect import DetectorSettings, TagDetector
+    from vision.detect import DetectorConfig, TagDetector
 
     cal = load_table(table_path)
-    settings = DetectorSettings(family=cal.layout.family, quad_decimate=decimate)
+    settings = DetectorConfig(family=cal.layout.family, quad_decimate=decimate)
     brick_height = height_mm
     if "://" not in source:
         import cv2

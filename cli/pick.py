@@ -29,22 +29,22 @@ def _auto_table(world, frame):
 
     from calib.files import CameraModel
     from calib.table import Layout, LayoutTag, calibrate_table
-    from vision.detect import DetectorSettings, TagDetector
+    from vision.detect import DetectorConfig, TagDetector
 
     scene, cm = world.scene, world.camera_model
     layout = Layout({t.id: LayoutTag(t.id, t.x_mm, t.y_mm, t.yaw_deg, t.size_mm)
                      for t in scene.tags}, table_z_mm=scene.table_z_mm)
-    dets = TagDetector(DetectorSettings(quad_decimate=1.0)).detect(frame.image)
+    dets = TagDetector(DetectorConfig(quad_decimate=1.0)).detect(frame.image)
     camera = CameraModel(cm.K, np.asarray(cm.dist, float), cm.width, cm.height)
     return calibrate_table(dets, layout, frame.size, camera=camera)
 
 
 def _annotate(frame, machine):
     from vision.bricks import detect_bricks, tag_exclusions
-    from vision.detect import DetectorSettings, TagDetector
+    from vision.detect import DetectorConfig, TagDetector
     from vision.overlay import draw_bricks, draw_tags, draw_text
 
-    dets = TagDetector(DetectorSettings(quad_decimate=1.0)).detect(frame.image)
+    dets = TagDetector(DetectorConfig(quad_decimate=1.0)).detect(frame.image)
     img = draw_tags(frame.image, dets)
     img = draw_bricks(img, detect_bricks(frame.image, machine.config.bricks,
                                          tag_exclusions(dets)))

@@ -25,12 +25,12 @@ def table(image: str, layout_path: str, camera_path: str | None, method: str,
     from calib.files import load_camera
     from calib.table import calibrate_table, load_layout, save_table
     from cli.detect import read_gray
-    from vision.detect import DetectorSettings, TagDetector
+    from vision.detect import DetectorConfig, TagDetector
 
     layout = load_layout(layout_path)
     camera = load_camera(camera_path) if camera_path else None
     gray = read_gray(image)
-    settings = DetectorSettings(family=layout.family, quad_decimate=decimate)
+    settings = DetectorConfig(family=layout.family, quad_decimate=decimate)
     dets = TagDetector(settings).detect(gray)
     cal = calibrate_table(dets, layout, (gray.shape[1], gray.shape[0]), method=method,
                           camera=camera, max_residual_mm=max_residual)

@@ -15,6 +15,7 @@ import math
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 from hal.clock import Clock, SystemClock
 from hal.errors import AlarmError, MotionTimeout, NotSupportedError, UnreachableError
@@ -104,11 +105,16 @@ class Arm(ABC):
     """Abstract arm. Backends implement the ``_``-free abstract methods below.
 
     ``capabilities`` holds the optional features: ``"gripper"``, ``"suction"``, ``"buzzer"``,
-    ``"home"``. Calling a missing one raises ``NotSupportedError``.
+    ``"home"``, ``"gripper-angle"`` (a servo gripper set to an angle). Calling a missing one
+    raises ``NotSupportedError``.
     """
 
     model: str = "arm"
     capabilities: frozenset[str] = frozenset()
+    #: the arm's kinematic model (forward/inverse kinematics and joint limits in this arm's
+    #: frame and units: ``hal.dobot.kinematics.MagicianKinematics``,
+    #: ``hal.dofbot.kinematics.DofbotKinematics``), or None when the backend has none
+    kin: Any = None
 
     def __init__(self, clock: Clock | None = None) -> None:
         self.clock: Clock = clock or SystemClock()
@@ -169,6 +175,10 @@ class Arm(ABC):
     def gripper(self, action: str) -> Motion:
         """``open``, ``close`` or ``off`` (release the actuator)."""
         raise NotSupportedError(f"{self.model} has no gripper")
+
+    def gripper_angle(self, angle: float) -> Motion:
+        """Set a servo gripper to ``angle`` degrees (capability ``"gripper-angle"``)."""
+        raise NotSupportedError(f"{self.model} has no gripper that takes an angle")
 
     def suction(self, on: bool) -> Motion:
         """Switch the suction cup on or off."""

@@ -21,13 +21,13 @@ def recorded_table_calibration():
 
     from calib.files import CameraModel
     from calib.table import calibrate_table, load_layout
-    from vision.detect import DetectorSettings, TagDetector
+    from vision.detect import DetectorConfig, TagDetector
 
     f = hal.open_camera(f"recorded://{TABLE_RECORDING}").read()
     c = f.truth["camera"]
     k = np.array([[c["fx"], 0, c["cx"]], [0, c["fy"], c["cy"]], [0, 0, 1.0]])
     cam = CameraModel(k, np.asarray(c["dist"]), c["width"], c["height"])
-    dets = TagDetector(DetectorSettings(quad_decimate=1.0)).detect(f.image)
+    dets = TagDetector(DetectorConfig(quad_decimate=1.0)).detect(f.image)
     return calibrate_table(dets, load_layout("seed"), f.size, camera=cam)
 
 

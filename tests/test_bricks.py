@@ -40,7 +40,7 @@ from vision.bricks import (
     tag_exclusion_polygon,
     tag_exclusions,
 )
-from vision.detect import DetectorSettings, TagDetector
+from vision.detect import DetectorConfig, TagDetector
 from vision.render import (
     Brick,
     Effects,
@@ -70,7 +70,7 @@ def camera(tilt: float = 0.0, height: float = 500.0) -> PinholeCamera:
 
 @cache
 def _detector() -> TagDetector:
-    return TagDetector(DetectorSettings(quad_decimate=1.0))
+    return TagDetector(DetectorConfig(quad_decimate=1.0))
 
 
 @cache

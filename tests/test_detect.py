@@ -27,7 +27,7 @@ import pytest
 import yaml
 from click.testing import CliRunner
 
-from vision.detect import DetectorSettings, TagDetector, as_gray
+from vision.detect import DetectorConfig, TagDetector, as_gray
 from vision.tag36h11 import black_square_corners, render_tag, tag_bitmap, tag_family_size
 
 REPO = Path(__file__).resolve().parents[1]
@@ -380,11 +380,11 @@ def test_bad_images_raise_clear_errors(image, words):
 
 def test_bad_settings_and_arguments():
     with pytest.raises(ValueError, match="family"):
-        DetectorSettings(family="tag36h11 tag25h9")
+        DetectorConfig(family="tag36h11 tag25h9")
     with pytest.raises(ValueError, match="quad_decimate"):
-        DetectorSettings(quad_decimate=0.5)
+        DetectorConfig(quad_decimate=0.5)
     with pytest.raises(ValueError):
-        TagDetector(DetectorSettings(), threads=2)
+        TagDetector(DetectorConfig(), threads=2)
     det = TagDetector()
     image = np.full((60, 60), 255, np.uint8)
     with pytest.raises(ValueError, match="both"):

@@ -9,7 +9,7 @@ import pytest
 
 from vision.bricks import detect_bricks, tag_exclusions
 from vision.depth import DepthReading
-from vision.detect import DetectorSettings, TagDetection, TagDetector
+from vision.detect import DetectorConfig, TagDetection, TagDetector
 from vision.overlay import draw_bricks, draw_depth, draw_tags, draw_text, draw_tracks
 from vision.render import Brick, Effects, PinholeCamera, Scene, Tag, overhead_pose, render
 from vision.tracks import TagTracker
@@ -44,7 +44,7 @@ def scene_frame():
                   bricks=[Brick("red", 250, -40, 20), Brick("white", 180, 60, 70),
                           Brick("black", 120, -60, -35)])
     img, truth, _ = render(scene, cam, Effects(noise_sigma=1.0))
-    tags = TagDetector(DetectorSettings(quad_decimate=1.0)).detect(img)
+    tags = TagDetector(DetectorConfig(quad_decimate=1.0)).detect(img)
     return img, truth, tags, detect_bricks(img, exclude_polygons=tag_exclusions(tags))
 
 

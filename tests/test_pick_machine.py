@@ -260,10 +260,10 @@ def test_a_table_calibration_that_cannot_locate_brick_tops_is_refused_up_front(m
     brick tops above the table cannot be located: the machine refuses to start, naming the
     fix, rather than failing on its first look after green."""
     from calib.table import CalibrationError, calibrate_table, load_layout
-    from vision.detect import DetectorSettings, TagDetector
+    from vision.detect import DetectorConfig, TagDetector
 
     f = hal.open_camera(f"recorded://{TABLE}").read()
-    dets = TagDetector(DetectorSettings(quad_decimate=1.0)).detect(f.image)
+    dets = TagDetector(DetectorConfig(quad_decimate=1.0)).detect(f.image)
     flat = calibrate_table(dets, load_layout("seed"), f.size, method=method)
     assert not flat.maps_heights and recorded_table_calibration().maps_heights
     with pytest.raises(CalibrationError, match="calibrate the table with the camera intrinsics"):

@@ -17,9 +17,9 @@ import numpy as np
 import pytest
 
 import hal
-from vision.detect import DetectorSettings, TagDetector
+from vision.detect import DetectorConfig, TagDetector
 from vision.pipeline import (
-    DepthOptions,
+    DepthConfig,
     VisionConfig,
     VisionResult,
     VisionStep,
@@ -282,7 +282,7 @@ def test_roi_windows_hold_the_tags_with_margin(roi_vs_full):
     edges excepted), the condition for the detector to see the same pixels around it as in the
     full frame. Both methods search the same windows (up to the crop's tiny centre changes)."""
     _, _, crop, mask = roi_vs_full
-    need = 8 * DetectorSettings().quad_decimate
+    need = 8 * DetectorConfig().quad_decimate
     for r in crop + mask:
         for d in r.detections:
             c = d.corners_array()
@@ -329,7 +329,7 @@ def test_depth_readings_through_the_pipeline(depth_frames):
             assert tr.depth is not None and tr.depth.valid
             assert tr.depth.mm == pytest.approx(expected[tr.tag_id], abs=1.0)
     # float32 metres (REP 118 32FC1) with scale_mm=1000 read the same
-    cfg = VisionConfig(depth=DepthOptions(scale_mm=1000.0))
+    cfg = VisionConfig(depth=DepthConfig(scale_mm=1000.0))
     metres = [replace(f, depth=f.depth.astype(np.float32) / 1000.0) for f in depth_frames]
     for a, b in zip(results, run(metres, cfg), strict=True):
         assert [t.depth.mm for t in a.tracks] == pytest.approx([t.depth.mm for t in b.tracks])
@@ -393,7 +393,7 @@ def test_bad_config_raises(kwargs, match):
 def test_fixed_margin_is_at_least_8_times_decimate():
     assert VisionConfig().roi_fixed_margin_px == 24.0
     assert VisionConfig(roi_margin_px=0.0).roi_fixed_margin_px == 16.0
-    cfg = VisionConfig(detector=DetectorSettings(quad_decimate=4.0))
+    cfg = VisionConfig(detector=DetectorConfig(quad_decimate=4.0))
     assert cfg.roi_fixed_margin_px == 32.0
 
 

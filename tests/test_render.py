@@ -10,7 +10,7 @@ import pytest
 
 import hal
 from hal.camera import CameraError
-from vision.detect import DetectorSettings, TagDetector
+from vision.detect import DetectorConfig, TagDetector
 from vision.render import (
     Brick,
     Effects,
@@ -48,7 +48,7 @@ def test_straight_down_orientation():
 @pytest.mark.parametrize(("tilt", "dist"), [(0.0, (0, 0, 0, 0, 0)), (20.0, DIST)])
 def test_detected_corners_match_truth(tilt, dist):
     img, truth, _ = render(SCENE, camera(tilt, dist), Effects(noise_sigma=1.0))
-    dets = {d.id: d for d in TagDetector(DetectorSettings(quad_decimate=1.0)).detect(img)}
+    dets = {d.id: d for d in TagDetector(DetectorConfig(quad_decimate=1.0)).detect(img)}
     assert set(dets) == {0, 3, 4}
     for t in truth["tags"]:
         err = np.abs(np.asarray(dets[t["id"]].corners) - np.asarray(t["corners"])).max()
@@ -163,7 +163,7 @@ def test_committed_fixtures_replay_with_truth():
     cam = hal.open_camera(f"recorded://{FIXTURES / 'recorded' / 'moving_tag'}")
     frames = list(cam)
     assert len(frames) == 30 and frames[0].depth.dtype == np.uint16
-    det = TagDetector(DetectorSettings(quad_decimate=1.0))
+    det = TagDetector(DetectorConfig(quad_decimate=1.0))
     for f in frames[::10]:
         (d,) = det.detect(f.image)
         err = np.abs(np.asarray(d.corners) - np.asarray(f.truth["tags"][0]["corners"])).max()

@@ -18,14 +18,14 @@ from calib.table import (
     load_table,
     save_table,
 )
-from vision.detect import DetectorSettings, TagDetector
+from vision.detect import DetectorConfig, TagDetector
 from vision.render import Effects, PinholeCamera, Scene, Tag, overhead_pose, render
 
 DIST = (-0.25, 0.08, 0.001, -0.001, 0.0)
 LAYOUT = load_layout("seed")  # the shipped example layout (seed 001's table)
 TEST_TAGS = [Tag(20 + i, x, y, yaw, 30.0) for i, (x, y, yaw) in enumerate(
     [(200, 60, 10), (220, -60, -15), (240, 0, 170), (180, -10, 95), (200, 110, -100)])]
-DETECTOR = TagDetector(DetectorSettings(quad_decimate=1.0))
+DETECTOR = TagDetector(DetectorConfig(quad_decimate=1.0))
 
 
 def scene_image(tilt=0.0, dist=(0, 0, 0, 0, 0), extra=(), noise=1.0):

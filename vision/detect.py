@@ -57,7 +57,7 @@ _MIN_DECIMATED = 4
 
 
 @dataclass(frozen=True)
-class DetectorSettings:
+class DetectorConfig:
     """Detector parameters (the C library's, plus a decision-margin filter).
 
     ``quad_decimate``: quads are found on an image decimated by this factor (1.0 = full
@@ -166,7 +166,7 @@ class TagDetection:
 class _Native:
     """One C detector, destroyed in the right order (detector first, then its family)."""
 
-    def __init__(self, settings: DetectorSettings) -> None:
+    def __init__(self, settings: DetectorConfig) -> None:
         self.lock = threading.Lock()
         det = Detector(
             families=settings.family,
@@ -211,7 +211,7 @@ _NATIVE: dict[tuple, _Native] = {}
 _NATIVE_LOCK = threading.Lock()
 
 
-def _native_for(settings: DetectorSettings) -> _Native:
+def _native_for(settings: DetectorConfig) -> _Native:
     key = settings._native_key()
     with _NATIVE_LOCK:
         native = _NATIVE.get(key)
@@ -288,17 +288,17 @@ class TagDetector:
     Thread-safe (calls on the same settings are serialised). ``detect`` is pure: no file I/O.
     """
 
-    def __init__(self, settings: DetectorSettings | None = None, **overrides: Any) -> None:
-        """``TagDetector(DetectorSettings(...))`` or ``TagDetector(quad_decimate=1.0, ...)``."""
+    def __init__(self, settings: DetectorConfig | None = None, **overrides: Any) -> None:
+        """``TagDetector(DetectorConfig(...))`` or ``TagDetector(quad_decimate=1.0, ...)``."""
         if settings is None:
-            settings = DetectorSettings(**overrides)
+            settings = DetectorConfig(**overrides)
         elif overrides:
-            raise ValueError("give either a DetectorSettings or keyword settings, not both")
+            raise ValueError("give either a DetectorConfig or keyword settings, not both")
         self._settings = settings
         self._native = _native_for(settings)
 
     @property
-    def settings(self) -> DetectorSettings:
+    def settings(self) -> DetectorConfig:
         return self._settings
 
     def __repr__(self) -> str:

@@ -57,7 +57,7 @@ import cv2
 import numpy as np
 
 from vision.depth import DepthReading, depth_at
-from vision.detect import DetectorSettings, TagDetection, TagDetector, camera_tuple
+from vision.detect import DetectorConfig, TagDetection, TagDetector, camera_tuple
 from vision.tracks import TagTrack, TagTracker, TrackerConfig
 
 Window = tuple[int, int, int, int]
@@ -65,7 +65,7 @@ _DEPTH_DTYPES = (np.dtype(np.uint16), np.dtype(np.float32), np.dtype(np.float64)
 
 
 @dataclass(frozen=True)
-class DepthOptions:
+class DepthConfig:
     """Arguments of :func:`vision.depth.depth_at` used for every track (see there): window growth
     ``start_radius``..``max_radius`` px until ``min_valid`` valid pixels; ``scale_mm`` mm per stored
     unit (uint16 mm: 1.0; REP 118 float metres: 1000.0); valid range ``min_mm``..``max_mm``."""
@@ -92,7 +92,7 @@ class VisionConfig:
     detection poses; ``depth``: how depth is read under each track.
     """
 
-    detector: DetectorSettings = field(default_factory=DetectorSettings)
+    detector: DetectorConfig = field(default_factory=DetectorConfig)
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
     roi_tracking: bool = True
     full_frame_every: int = 10
@@ -102,7 +102,7 @@ class VisionConfig:
     roi_max_area_fraction: float = 0.5
     camera: Any = None
     tag_size_mm: float | None = None
-    depth: DepthOptions = field(default_factory=DepthOptions)
+    depth: DepthConfig = field(default_factory=DepthConfig)
 
     @property
     def roi_fixed_margin_px(self) -> float:
@@ -238,7 +238,7 @@ def _check_depth(depth: Any, shape: tuple[int, int]) -> np.ndarray:
         raise ValueError(f"depth must be a numpy array, got {type(depth).__name__}")
     if depth.dtype not in _DEPTH_DTYPES:
         raise ValueError(f"depth must be uint16 (mm) or float32/float64 (unit from "
-                         f"DepthOptions.scale_mm), got dtype {depth.dtype}")
+                         f"DepthConfig.scale_mm), got dtype {depth.dtype}")
     if depth.shape != shape:
         raise ValueError(f"depth shape {depth.shape} differs from the image's {shape} "
                          f"(give a depth image registered to the colour image)")
@@ -300,7 +300,7 @@ class VisionStep:
              depth: np.ndarray | None = None) -> VisionResult:
         """Process one frame: ``image`` 2-D uint8 grey or H x W x 3 uint8 BGR; ``timestamp`` s,
         finite and later than the previous step's; ``depth`` optional H x W depth image registered
-        to ``image`` (uint16 mm, or float with ``DepthOptions.scale_mm``).
+        to ``image`` (uint16 mm, or float with ``DepthConfig.scale_mm``).
 
         Raises ValueError (and leaves the state unchanged) for a bad image, depth or timestamp.
         """

@@ -102,7 +102,7 @@ class DofbotArm(Arm):
     factories do not connect (``hal.open_arm`` injects its clock only after building the arm):
     the first command reads what it needs."""
 
-    capabilities = frozenset({"gripper", "buzzer", "torque", "rgb", "home"})
+    capabilities = frozenset({"gripper", "gripper-angle", "buzzer", "torque", "rgb", "home"})
 
     def __init__(self, bus: b.ServoBus, config: DofbotConfig | None = None,
                  clock: Clock | None = None, *, connect: bool = True,

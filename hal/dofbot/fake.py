@@ -61,7 +61,7 @@ class FakeDofbot(Arm):
     home_joints: tuple[float, ...] = (90.0, 90.0, 90.0, 90.0, 90.0, 90.0)
 
     model = "fake-dofbot"
-    capabilities = frozenset({"gripper", "buzzer", "home"})
+    capabilities = frozenset({"gripper", "gripper-angle", "buzzer", "home"})
 
     def __post_init__(self) -> None:
         self.commands: list[FakeCommand] = []
