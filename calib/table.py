@@ -46,8 +46,7 @@ from calib.files import (
     read_yaml,
     write_yaml_atomic,
 )
-from vision.render import Tag as _RenderTag
-from vision.render import tag_corners_world
+from vision.tags import tag_corners
 
 TABLE_FILE_VERSION = 1
 METHODS = ("projective", "seed")
@@ -71,9 +70,9 @@ class LayoutTag:
     size_mm: float = 30.0
 
     def corners_mm(self, table_z_mm: float = 0.0) -> np.ndarray:
-        """Arm-frame corners (4 x 3, mm) of the black square, AprilTag order."""
-        return tag_corners_world(_RenderTag(self.id, self.x_mm, self.y_mm, self.yaw_deg,
-                                            self.size_mm), table_z_mm)
+        """Arm-frame corners (4 x 3, mm) of the black square on the table plane at
+        ``table_z_mm``, AprilTag order (``vision.tags``, as the renderer places them)."""
+        return tag_corners(self.x_mm, self.y_mm, self.yaw_deg, self.size_mm, table_z_mm)
 
 
 @dataclass(frozen=True)

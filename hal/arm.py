@@ -105,8 +105,16 @@ class Arm(ABC):
     """Abstract arm. Backends implement the ``_``-free abstract methods below.
 
     ``capabilities`` holds the optional features: ``"gripper"``, ``"suction"``, ``"buzzer"``,
-    ``"home"``, ``"gripper-angle"`` (a servo gripper set to an angle). Calling a missing one
-    raises ``NotSupportedError``.
+    ``"home"``, ``"gripper-angle"`` (a servo gripper set to an angle), ``"movl"`` and ``"jump"``
+    (``move_to`` modes besides ``movj``, which every arm has). Calling a missing one raises
+    ``NotSupportedError`` and sends nothing. ``"queue"``: motions run one after another in the
+    order sent; without it a new motion retargets the arm at once, and an unfinished motion it
+    sends a joint of elsewhere is superseded (``is_done`` raises ``ArmError``).
+
+    ``model`` names the arm (``info().model``): ``dobot-magician``, ``dofbot-pro``,
+    ``dofbot-se``, ``fake-magician``, ``fake-dofbot``, ``sim-magician``.
+    ``tests/test_arm_contract.py`` runs one suite of tests against every backend: a new backend
+    should pass it.
     """
 
     model: str = "arm"

@@ -1,6 +1,7 @@
 """Writing a file so that it is either the old one or the complete new one, never half-written
 (calibration files, recording metadata): a temporary file in the same folder, flushed to disk,
-renamed over the target, and the folder synced so the rename survives a power cut."""
+renamed over the target, and the folder synced so the rename survives a power cut. The new file
+keeps the mode of the file it replaces (a new file gets the usual ``0666 & ~umask``)."""
 
 from __future__ import annotations
 
@@ -16,6 +17,13 @@ def write_text_atomic(path: str | os.PathLike, text: str) -> None:
     folder = target.parent if str(target.parent) else Path(".")
     fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{target.name}.", suffix=".tmp")
     try:
+        try:
+            mode = target.stat().st_mode & 0o7777
+        except OSError:
+            mask = os.umask(0)
+            os.umask(mask)
+            mode = 0o666 & ~mask
+        os.fchmod(fd, mode)
         with os.fdopen(fd, "w", encoding="utf-8") as fh:
             fh.write(text)
             fh.flush()

@@ -186,7 +186,7 @@ class OpenCVCamera(Camera):
     """A camera through ``cv2.VideoCapture`` (a device index or a video file/stream path).
 
     ``width``/``height`` request a resolution; ``calibration`` (a camera YAML file, see
-    ``calib``) undistorts each frame. Timestamps: ``clock`` when the capture returns, minus
+    ``hal.camerainfo``) undistorts each frame. Timestamps: ``clock`` when the capture returns, minus
     ``latency_s`` — the camera's exposure-to-delivery delay (USB webcams: some 30-100 ms,
     measure it for yours), so that a frame's timestamp is its exposure time, which is when the
     track machine takes the arm's joints for it. Undistortion happens after the stamp.
@@ -244,7 +244,7 @@ def open_opencv(uri: DeviceUri, clock: Clock | None = None) -> OpenCVCamera:
         raise UriError(f"{uri.raw}: no device index or path given (opencv://0)")
     undistort = None
     if "calibration" in opts:
-        from calib.files import load_camera
+        from hal.camerainfo import load_camera
 
         cam = load_camera(opts["calibration"])
         undistort = (cam.camera_matrix, cam.distortion)

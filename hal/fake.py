@@ -10,9 +10,12 @@ arm that stopped answering.
 Time comes from ``self.clock``: by default a ``ManualClock`` (``wait`` then returns at once,
 advancing virtual time); ``fake://?realtime=1`` uses the system clock.
 
-URI options: ``speed`` (joint speed, deg/s, default 100), ``linear`` (mm/s, default 100),
-``tool`` (mm, default 59.7), ``dwell`` (gripper/suction time, s, default 0.5), ``realtime``,
-``limits`` (``spec``: the spec sheet's joint ranges, default; ``ros2``: magician_ros2's).
+URI options: ``model`` (``magician``, the default, or ``dofbot``: the in-memory DOFBOT of
+``hal.dofbot.fake``), ``speed`` (joint speed, deg/s, default 100), ``linear`` (mm/s, default
+100), ``tool`` (mm, default 59.7), ``dwell`` (gripper/suction time, s, default 0.5),
+``realtime``, ``limits`` (``spec``: the spec sheet's joint ranges, default; ``ros2``:
+magician_ros2's). ``arm.model`` and ``info().model`` say which arm is faked: ``fake-magician``
+or ``fake-dofbot`` (``info().name``: ``fake Dobot Magician`` / ``fake DOFBOT``).
 """
 
 from __future__ import annotations
@@ -62,7 +65,7 @@ class FakeArm(Arm):
     home_mm: tuple[float, float, float, float] = (200.0, 0.0, 50.0, 0.0)
 
     model = "fake-magician"
-    capabilities = frozenset({"gripper", "suction", "home"})
+    capabilities = frozenset({"gripper", "suction", "home", "movl", "jump", "queue"})
 
     def __post_init__(self) -> None:
         self.commands: list[FakeCommand] = []
@@ -172,7 +175,7 @@ class FakeArm(Arm):
     # -- Arm ----------------------------------------------------------------------------------
     def info(self) -> ArmInfo:
         self._record("info")
-        return ArmInfo(self.model, "fake", "FAKE-0001", "0", self.capabilities)
+        return ArmInfo(self.model, "fake Dobot Magician", "FAKE-0001", "0", self.capabilities)
 
     def pose(self) -> Pose:
         self._record("pose")

@@ -41,6 +41,10 @@ from hal.dofbot.kinematics import DofbotKinematics, hand_eye_matrix, to_x_forwar
 from hal.dofbot.preset import DOFBOT_PRO_TRACK
 
 GRIP_XY_MM = 10.0
+#: the simulator's recognition posture (DOFBOT servo angles, deg): looking about 65 deg down at
+#: the table, ~240 mm in front of the base; the arm starts there (``armsm.track.sim_config``
+#: makes it the track machine's follow posture)
+SIM_FOLLOW = (90.0, 75.0, 20.0, 20.0, 90.0, 30.0)
 _TO_FWD = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])  # DOFBOT -> x-forward
 
 
@@ -82,8 +86,6 @@ class TrackWorld:
         c = preset.camera
         self.camera_model = PinholeCamera(c.fx, c.fy, c.cx, c.cy, c.width, c.height)
         self.hand_eye = hand_eye_matrix(preset.hand_eye.rx_deg, preset.hand_eye.t_mm)
-        from armsm.track import SIM_FOLLOW
-
         self.arm = FakeDofbot(clock=self.clock, kin=kin or DofbotKinematics(),
                               start=tuple(start or SIM_FOLLOW), speed_dps=speed_dps)
         self.effects = effects

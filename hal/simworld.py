@@ -23,7 +23,9 @@ from pathlib import Path
 from hal.arm import Motion
 from hal.camera import Camera
 from hal.clock import ManualClock
+from hal.errors import UriError
 from hal.fake import FakeArm
+from hal.uri import DeviceUri
 
 GRIP_XY_MM = 8.0  #: the tool must be this close (horizontally) to a brick's centre to take it
 GRIP_Z_MM = 12.0  #: and at most this far below the brick's top (and not above it)
@@ -187,3 +189,23 @@ def existing_world(target: str) -> SimWorld | None:
 def forget_worlds() -> None:
     """Drop every registered world (tests)."""
     _WORLDS.clear()
+
+
+def open_sim_arm(uri: DeviceUri) -> SimArm:
+    """``sim://SCENE.yaml`` as an arm URI (the ``hal.uri`` table points here): the arm of that
+    scene file's world, created on first use. No options."""
+    uri.options_as({})
+    if not uri.target:
+        raise UriError(f"{uri.raw}: no scene file given (sim://scene.yaml)")
+    return open_world(uri.target).arm
+
+
+def open_sim_camera(uri: DeviceUri) -> Camera:
+    """``sim://SCENE.yaml`` as a camera URI: the camera of that scene's world when its arm was
+    opened first (and no options are given), else the plain scene renderer of ``hal.simcam``."""
+    world = existing_world(uri.target) if uri.target and not uri.options else None
+    if world is not None:
+        return world.camera
+    from hal.simcam import open_sim
+
+    return open_sim(uri)

@@ -70,6 +70,21 @@ def test_missing_and_invalid_yaml(tmp_path):
         load_camera(tmp_path / "bad.yaml")
 
 
+def test_one_reader_shared_with_hal(tmp_path):
+    """calib reads camera files with hal's reader (``hal.camerainfo``, which ``opencv://``
+    uses): the same model class and error, and what calib writes hal reads back."""
+    import calib.files
+    import hal.camerainfo
+
+    for name in ("CameraModel", "CalibrationFileError", "load_camera", "camera_from_dict",
+                 "read_yaml", "CAMERA_FILE_VERSION"):
+        assert getattr(calib.files, name) is getattr(hal.camerainfo, name), name
+    save_camera(tmp_path / "c.yaml", model())
+    cam = hal.camerainfo.load_camera(tmp_path / "c.yaml")
+    assert isinstance(cam, CameraModel) and cam.params == model().params
+    assert issubclass(CalibrationFileError, ValueError)
+
+
 def test_failed_write_leaves_the_old_file(tmp_path, monkeypatch):
     path = tmp_path / "camera.yaml"
     save_camera(path, model())

@@ -153,3 +153,51 @@ def test_opencv_camera_stamps_the_exposure(tmp_path):
 def test_opencv_camera_that_cannot_open():
     with pytest.raises(CameraError, match="cannot open"):
         hal.open_camera("opencv:///nonexistent/armsm/video.avi")
+
+
+def _camera_file(path, k1):
+    path.write_text(
+        "image_width: 64\nimage_height: 48\ncamera_name: clip\n"
+        "camera_matrix: {rows: 3, cols: 3, data: [60.0, 0, 31.5, 0, 60.0, 23.5, 0, 0, 1]}\n"
+        "distortion_model: plumb_bob\n"
+        f"distortion_coefficients: {{rows: 1, cols: 5, data: [{k1}, 0, 0, 0, 0]}}\n")
+    return path
+
+
+def test_opencv_camera_undistorts_with_a_camera_file(tmp_path):
+    """``calibration=FILE`` (a ROS camera-info YAML, read by ``hal.camerainfo``): each frame is
+    the raw frame undistorted with that file's intrinsics."""
+    from hal.camerainfo import load_camera
+
+    path = tmp_path / "clip.avi"
+    yy, xx = np.mgrid[0:48, 0:64]
+    pattern = (((xx // 8 + yy // 8) % 2) * 200 + 20).astype(np.uint8)
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 30, (64, 48))
+    for _ in range(2):
+        writer.write(cv2.cvtColor(pattern, cv2.COLOR_GRAY2BGR))
+    writer.release()
+    cal = _camera_file(tmp_path / "camera.yaml", -0.4)
+    with hal.open_camera(f"opencv://{path}") as cam:
+        raw = cam.read().image
+    with hal.open_camera(f"opencv://{path}?calibration={cal}") as cam:
+        fixed = cam.read().image
+    model = load_camera(cal)
+    maps = cv2.initUndistortRectifyMap(model.camera_matrix, model.distortion, None,
+                                       model.camera_matrix, (64, 48), cv2.CV_16SC2)
+    assert np.array_equal(fixed, cv2.remap(raw, *maps, cv2.INTER_LINEAR))
+    assert np.abs(fixed.astype(int) - raw.astype(int)).mean() > 5  # it did change the picture
+
+
+def test_opencv_camera_with_a_bad_camera_file(tmp_path):
+    """A missing or broken camera file is refused before any device is opened, with a one-line
+    ``CalibrationFileError`` (a ``ValueError``, which the CLI reports) naming the file."""
+    from hal.camerainfo import CalibrationFileError
+
+    missing = tmp_path / "none.yaml"
+    with pytest.raises(CalibrationFileError, match="cannot read") as err:
+        hal.open_camera(f"opencv://0?calibration={missing}")
+    assert isinstance(err.value, ValueError) and "\n" not in str(err.value)
+    assert str(missing) in str(err.value)
+    bad = _camera_file(tmp_path / "bad.yaml", "x")
+    with pytest.raises(CalibrationFileError, match="distortion_coefficients"):
+        hal.open_camera(f"opencv://0?calibration={bad}")

@@ -122,3 +122,17 @@ def test_wait_times_out_with_manual_clock(arm):
 def test_bad_fake_uris(uri):
     with pytest.raises((UriError, ArmError)):
         hal.open_arm(uri)
+
+
+@pytest.mark.parametrize("uri, model, kin", [
+    ("fake://", "fake-magician", "MagicianKinematics"),
+    ("fake://?model=magician", "fake-magician", "MagicianKinematics"),
+    ("fake://?model=dofbot", "fake-dofbot", "DofbotKinematics"),
+])
+def test_the_fake_says_which_arm_it_fakes(uri, model, kin):
+    arm = hal.open_arm(uri)
+    info = arm.info()
+    assert arm.model == info.model == model
+    assert type(arm.kin).__name__ == kin
+    assert ("queue" in info.capabilities) == (model == "fake-magician")  # the DOFBOT retargets
+    assert ("gripper-angle" in info.capabilities) == (model == "fake-dofbot")

@@ -168,3 +168,39 @@ def test_committed_fixtures_replay_with_truth():
         (d,) = det.detect(f.image)
         err = np.abs(np.asarray(d.corners) - np.asarray(f.truth["tags"][0]["corners"])).max()
         assert err < 0.6
+
+
+def test_tag_corners_by_hand():
+    """``vision.tags.tag_corners``: AprilTag order (bottom-left, bottom-right, top-right,
+    top-left) about the centre, the tag's +x at ``yaw_deg`` counter-clockwise from +x; the
+    renderer places a tag's black square there (at the table, or at its own height)."""
+    from vision.render import tag_corners_world
+    from vision.tags import tag_corners
+
+    c = tag_corners(100.0, 50.0, 0.0, 20.0, 5.0)
+    assert np.allclose(c, [[90, 40, 5], [110, 40, 5], [110, 60, 5], [90, 60, 5]])
+    c90 = tag_corners(100.0, 50.0, 90.0, 20.0)
+    assert np.allclose(c90, [[110, 40, 0], [110, 60, 0], [90, 60, 0], [90, 40, 0]])
+    tag = Tag(2, 120.0, -30.0, 33.0, 25.0)
+    assert np.array_equal(tag_corners_world(tag, 7.0), tag_corners(120.0, -30.0, 33.0, 25.0, 7.0))
+    raised = Tag(2, 120.0, -30.0, 33.0, 25.0, z_mm=40.0)
+    assert np.all(tag_corners_world(raised, 7.0)[:, 2] == 40.0)
+
+
+def test_camera_rays_are_the_undistorted_pixel_directions():
+    """``camera_rays``: unit rays (camera frame) whose projection through the camera model is
+    the sample's pixel (distortion included); cached and read-only."""
+    import cv2
+
+    from vision.render import camera_rays
+
+    cam = PinholeCamera(300, 310, 40.0, 29.5, 80, 60, dist=DIST)
+    rays = camera_rays(cam, 2)
+    assert rays.shape == (120, 160, 3) and not rays.flags.writeable
+    assert np.allclose(np.linalg.norm(rays, axis=2), 1.0)
+    assert camera_rays(cam, 2) is rays
+    pick = [(0, 0), (59, 137), (119, 159), (60, 80)]
+    uv, _ = cv2.projectPoints(np.array([rays[i, j] for i, j in pick]).reshape(-1, 1, 3),
+                              np.zeros(3), np.zeros(3), cam.K, np.asarray(DIST, float))
+    want = [((j + 0.5) / 2 - 0.5, (i + 0.5) / 2 - 0.5) for i, j in pick]
+    assert np.allclose(uv.reshape(-1, 2), want, atol=1e-6)

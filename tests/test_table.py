@@ -226,3 +226,18 @@ def test_brick_yaw_is_the_long_side_mod_180(straight):
     assert loc.color == "red" and loc.kind == "brick"
     assert loc.yaw_deg == pytest.approx(90.0, abs=0.5)
     assert set(loc.as_dict()) >= {"color", "x_mm", "y_mm", "yaw_deg"}
+
+
+def test_layout_tag_corners_are_where_the_renderer_puts_the_tag():
+    """A layout tag's arm-frame corners (``LayoutTag.corners_mm``) are the rendered tag's
+    (``vision.tags``, the geometry both share), in AprilTag order."""
+    from calib.table import LayoutTag
+    from vision.render import tag_corners_world
+
+    lt = LayoutTag(5, 180.0, -40.0, 25.0, 28.0)
+    assert np.array_equal(lt.corners_mm(3.0),
+                          tag_corners_world(Tag(5, 180.0, -40.0, 25.0, 28.0), 3.0))
+    c = lt.corners_mm()
+    assert np.allclose(c.mean(axis=0), [180.0, -40.0, 0.0])
+    bl_to_br = c[1] - c[0]
+    assert math.degrees(math.atan2(bl_to_br[1], bl_to_br[0])) == pytest.approx(25.0)

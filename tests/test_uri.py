@@ -48,3 +48,65 @@ def test_registry_is_extensible():
 def test_open_camera_unknown_scheme():
     with pytest.raises(hal.UriError, match="unknown camera scheme"):
         hal.open_camera("nope://0")
+
+
+def test_the_builtin_table_names_a_factory_for_every_scheme():
+    from hal.uri import BUILTIN_ARMS, BUILTIN_CAMERAS, load_ref
+
+    assert set(BUILTIN_ARMS) == {"dobot+serial", "dobot+udp", "dofbot+i2c", "dofbot+serial",
+                                 "fake", "sim"}
+    assert set(BUILTIN_CAMERAS) == {"opencv", "recorded", "sim"}
+    for ref in (*BUILTIN_ARMS.values(), *BUILTIN_CAMERAS.values()):
+        assert callable(load_ref(ref)), ref
+    listed = hal.backends("arm")
+    assert {s: b.source for s, b in listed.items() if s in BUILTIN_ARMS} == {
+        s: "built-in" for s in BUILTIN_ARMS}
+    assert listed["fake"].ref == "hal.fake:open_fake"
+    with pytest.raises(ValueError, match="arm' or 'camera"):
+        hal.backends("gripper")
+
+
+def test_unknown_arm_scheme_lists_the_known_ones():
+    with pytest.raises(hal.UriError, match="unknown arm scheme 'warp'") as info:
+        hal.open_arm("warp://9")
+    for scheme in ("dobot+serial://", "dobot+udp://", "dofbot+i2c://", "dofbot+serial://",
+                   "fake://", "sim://"):
+        assert scheme in str(info.value)
+
+
+def test_registered_factories_come_before_the_builtins_and_bad_schemes_are_refused():
+    from hal.uri import ARMS
+
+    mine = hal.open_arm("fake://?model=dofbot")
+    ARMS.register("Fake", lambda uri: mine)  # overrides the built-in (scheme case-insensitive)
+    try:
+        assert hal.open_arm("fake://") is mine
+        assert hal.backends("arm")["fake"].source == "registered"
+    finally:
+        del ARMS.registered["fake"]
+    assert hal.open_arm("fake://").model == "fake-magician"
+    for bad in ("", "a://b", "x?y"):
+        with pytest.raises(hal.UriError, match="not a URI scheme"):
+            register_arm(bad, lambda uri: None)
+    with pytest.raises(TypeError, match="not callable"):
+        register_arm("ok", "hal.fake:open_fake")
+
+
+def test_import_hal_stays_cheap_and_backends_load_on_first_use():
+    import subprocess
+    import sys
+
+    heavy = ("numpy", "cv2", "serial", "yaml", "importlib.metadata", "hal.fake", "hal.camera",
+             "hal.dobot.driver", "hal.dofbot.driver", "hal.simworld")
+    code = (f"import sys, json, hal; before = [m for m in {heavy!r} if m in sys.modules]; "
+            f"hal.open_arm('fake://'); after = [m for m in {heavy!r} if m in sys.modules]; "
+            "print(json.dumps([before, after]))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=60)
+    assert out.returncode == 0, out.stderr
+    import json
+
+    before, after = json.loads(out.stdout)
+    assert before == []
+    assert "hal.fake" in after and "serial" not in after and "cv2" not in after
+    assert "importlib.metadata" not in after  # built-ins never look for plugins

@@ -9,7 +9,7 @@ Board frame (mm): origin at the centre of the printed squares, +x along the ``co
 coordinates, as columns) and ``board_t_w`` (the board origin in world mm), the same convention as
 the camera's ``R_wc``/``t_wc`` in ``vision.render``. Images use OpenCV's pixel-centre convention.
 
-Rendering: every (super-)sample's viewing ray comes from ``vision.render._rays_cached`` (the
+Rendering: every (super-)sample's viewing ray comes from ``vision.render.camera_rays`` (the
 pixel undistorted iteratively to 1e-10), so distortion is exact; it is intersected with the board
 plane and takes the grey of the square, the white margin or the background there, anti-aliased
 analytically (the covered fraction of the sample from its distance to the nearest edge), so edges
@@ -27,7 +27,7 @@ from collections.abc import Sequence
 import cv2
 import numpy as np
 
-from vision.render import PinholeCamera, _rays_cached
+from vision.render import PinholeCamera, camera_rays
 
 BLACK, WHITE, BACKGROUND = 20.0, 235.0, 110.0
 
@@ -124,9 +124,7 @@ def render_chessboard(camera: PinholeCamera, board_R_w: np.ndarray,  # noqa: N80
     if s < 1:
         raise ValueError("supersample must be >= 1")
     corners_b = inner_corners_board(cols, rows, square_mm)
-    rays_c = _rays_cached(float(camera.fx), float(camera.fy), float(camera.cx), float(camera.cy),
-                          int(camera.width), int(camera.height),
-                          tuple(float(v) for v in camera.dist), s)
+    rays_c = camera_rays(camera, s)
     # rays in board coordinates: camera frame -> world -> board
     d = rays_c @ (camera.R_wc.T @ r_bw)
     o = (camera.t_wc - t_bw) @ r_bw

@@ -16,10 +16,11 @@ height, white border included); the nearest hit gives the colour. Ground truth i
 of the same 3-D points with ``cv2.projectPoints`` through the same model, so the image and the
 truth agree to the supersampling's precision.
 
-Tag frame: a tag lying face up has its +x axis at ``yaw_deg`` from the world's +x axis
-(counter-clockwise seen from above) and its +y axis (bottom → top of the printed tag) 90° further;
-corners in AprilTag order are bottom-left, bottom-right, top-right, top-left. ``size_mm`` is the
-edge of the black square (8 of the 10 cells).
+Tag frame (``vision.tags``, shared with the table calibration): a tag lying face up has its +x
+axis at ``yaw_deg`` from the world's +x axis (counter-clockwise seen from above) and its +y axis
+(bottom → top of the printed tag) 90° further; corners in AprilTag order are bottom-left,
+bottom-right, top-right, top-left. ``size_mm`` is the edge of the black square (8 of the 10
+cells).
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ import cv2
 import numpy as np
 
 from vision.tag36h11 import BLACK_CELLS, TOTAL_CELLS, tag_bitmap
+from vision.tags import tag_corners
 
 #: BGR colours of the seed's bricks (red, white, black) and of the table.
 BRICK_COLORS: dict[str, tuple[int, int, int]] = {
@@ -162,6 +164,17 @@ def _rays_cached(fx: float, fy: float, cx: float, cy: float, w: int, h: int, dis
     return out
 
 
+def camera_rays(camera: PinholeCamera, supersample: int = 1) -> np.ndarray:
+    """Unit viewing rays in the camera frame (x right, y down, z optical axis) of every
+    (super-)sample of ``camera``'s image: an (H*s) x (W*s) x 3 array for ``s = supersample``,
+    sample (i, j) at pixel ((j + 0.5) / s - 0.5, (i + 0.5) / s - 0.5) in the pixel-centre
+    convention, undistorted iteratively to 1e-10 in normalised coordinates. Cached per camera
+    model (intrinsics, size, distortion) and read-only: copy it to change it."""
+    return _rays_cached(float(camera.fx), float(camera.fy), float(camera.cx), float(camera.cy),
+                        int(camera.width), int(camera.height),
+                        tuple(float(v) for v in camera.dist), int(supersample))
+
+
 # ---------------------------------------------------------------------------------------------
 # Scene
 # ---------------------------------------------------------------------------------------------
@@ -242,14 +255,10 @@ class Effects:
 
 
 def tag_corners_world(tag: Tag, table_z_mm: float = 0.0) -> np.ndarray:
-    """World corners (4 x 3, mm) of the tag's black square in AprilTag order."""
+    """World corners (4 x 3, mm) of the tag's black square in AprilTag order (``vision.tags``);
+    a tag without its own height lies on the table at ``table_z_mm``."""
     z = table_z_mm if tag.z_mm is None else tag.z_mm
-    c, s = math.cos(math.radians(tag.yaw_deg)), math.sin(math.radians(tag.yaw_deg))
-    ex, ey = np.array([c, s, 0.0]), np.array([-s, c, 0.0])
-    h = tag.size_mm / 2
-    ctr = np.array([tag.x_mm, tag.y_mm, z])
-    return np.array([ctr + (-h) * ex + (-h) * ey, ctr + h * ex - h * ey,
-                     ctr + h * ex + h * ey, ctr - h * ex + h * ey])
+    return tag_corners(tag.x_mm, tag.y_mm, tag.yaw_deg, tag.size_mm, z)
 
 
 def brick_top_corners_world(b: Brick, table_z_mm: float = 0.0) -> np.ndarray:
@@ -347,9 +356,7 @@ def render(scene: Scene, camera: PinholeCamera, effects: Effects | None = None, 
     s = int(supersample)
     if s < 1:
         raise ValueError("supersample must be >= 1")
-    rays_c = _rays_cached(float(camera.fx), float(camera.fy), float(camera.cx), float(camera.cy),
-                          int(camera.width), int(camera.height),
-                          tuple(float(v) for v in camera.dist), s)
+    rays_c = camera_rays(camera, s)
     d = (rays_c @ camera.R_wc.T).astype(np.float64)  # world directions
     o = camera.t_wc
     tz = scene.table_z_mm

@@ -80,7 +80,7 @@ class DobotArm(Arm):
     """A Dobot Magician behind a ``Link``. Use ``hal.open_arm`` rather than building it."""
 
     model = "dobot-magician"
-    capabilities = frozenset({"gripper", "suction", "home"})
+    capabilities = frozenset({"gripper", "suction", "home", "movl", "jump", "queue"})
 
     def __init__(self, link: Link, config: DobotConfig | None = None, clock: Clock | None = None,
                  *, connect: bool = True) -> None:

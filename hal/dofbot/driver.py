@@ -15,6 +15,11 @@ the servo(s) that did not arrive and where they are. The gripper is done when it
 has moved and then stopped short (jaws closed on an object); an arm move whose gripper angle is
 unchanged does not check servo 6 (it may be holding something). ``wait`` blocks on the clock.
 
+There is no queue: a new command retargets the servos it addresses at once, so an unfinished
+motion that a later one sends a servo of elsewhere is *superseded* (``is_done`` raises
+``ArmError`` saying so rather than waiting for an arrival that cannot come); ``stop`` cancels
+the motions that had not arrived (those found arrived in its read-back are done).
+
 No suction cup and no alarms (the board reports none); ``stop`` commands every servo to hold
 where it is read to be. ``buzzer`` (at most 5 s per beep, the board's limit), ``torque(on)`` and
 ``rgb`` are extra capabilities.
@@ -91,6 +96,7 @@ class _Progress:
     stall_ok: frozenset[int] = frozenset()
     last: dict[int, float | None] = field(default_factory=dict)
     last_t: dict[int, float] = field(default_factory=dict)
+    end: float = 0.0  #: clock time (s) the motion is expected to have finished
 
 
 class DofbotArm(Arm):
@@ -117,6 +123,7 @@ class DofbotArm(Arm):
         self._epoch = 0
         self._progress: dict[int, _Progress] = {}
         self._done: dict[int, None] = {}  # finished motion indices, oldest first
+        self._superseded: dict[int, int] = {}  # motion index -> the motion that retargeted it
         if connect:
             self.connect()
 
@@ -233,7 +240,7 @@ class DofbotArm(Arm):
         self.bus.write_angle(GRIPPER, a, ms)
         self._planned[GRIPPER - 1] = a
         return self._start(kind, (a,), {GRIPPER: a}, ms, {GRIPPER: start},
-                           stall_ok=frozenset({GRIPPER}))
+                           stall_ok=frozenset({GRIPPER}), sent={GRIPPER: a})
 
     def suction(self, on: bool) -> Motion:
         raise NotSupportedError("the DOFBOT has no suction cup (use the gripper: grip open|close)")
@@ -258,10 +265,17 @@ class DofbotArm(Arm):
         self.bus.rgb(red, green, blue)
 
     def stop(self) -> None:
-        """Hold every servo where it is read to be; motions started before are cancelled."""
+        """Hold every servo where it is read to be; motions started before are cancelled,
+        except those whose time was over and whose servos the read-back finds arrived."""
+        running, self._progress = self._progress, {}
         self._epoch += 1
-        self._progress.clear()
         now = self.angles()
+        tol, t = self.config.arrival_tol_deg, self.clock.now()
+        for index, prog in running.items():
+            if (prog.end <= t and all(now[s - 1] is not None
+                                      and abs(now[s - 1] - a) <= tol
+                                      for s, a in prog.targets.items())):
+                self._finish_index(index)
         hold = [a if a is not None else p for a, p in zip(now, self._planned)]
         if any(a is None for a in hold):
             missing = [i for i, a in enumerate(hold, start=1) if a is None]
@@ -301,19 +315,35 @@ class DofbotArm(Arm):
                  if i != GRIPPER or before[GRIPPER - 1] is None
                  or abs(a - before[GRIPPER - 1]) > tol}
         return self._start(kind, shown, check, ms, dict(enumerate(before, start=1)),
-                           stall_ok=frozenset({GRIPPER}) if GRIPPER in check else frozenset())
+                           stall_ok=frozenset({GRIPPER}) if GRIPPER in check else frozenset(),
+                           sent=dict(enumerate(target, start=1)))
 
     def _start(self, kind: str, shown: tuple[float, ...], check: dict[int, float], ms: int,
-               start: dict[int, float | None], stall_ok: frozenset[int]) -> Motion:
+               start: dict[int, float | None], stall_ok: frozenset[int],
+               sent: dict[int, float]) -> Motion:
+        """A new motion checking the servos in ``check``; the unfinished motions that the
+        servo targets ``sent`` send elsewhere are superseded by it."""
         self._index += 1
-        motion = Motion(kind, self._index, tuple(float(v) for v in shown), self.clock.now(),
+        now = self.clock.now()
+        motion = Motion(kind, self._index, tuple(float(v) for v in shown), now,
                         ms / 1000.0, self._epoch)
-        self._progress[motion.index] = _Progress(dict(check), set(check), start, stall_ok)
+        tol = self.config.arrival_tol_deg
+        for index, prog in list(self._progress.items()):
+            if any(s in sent and abs(sent[s] - a) > tol for s, a in prog.targets.items()):
+                del self._progress[index]
+                self._superseded[index] = motion.index
+                while len(self._superseded) > 256:
+                    del self._superseded[next(iter(self._superseded))]
+        self._progress[motion.index] = _Progress(dict(check), set(check), start, stall_ok,
+                                                 end=now + ms / 1000.0)
         return motion
 
     def _finish(self, motion: Motion) -> None:
-        self._progress.pop(motion.index, None)
-        self._done[motion.index] = None
+        self._finish_index(motion.index)
+
+    def _finish_index(self, index: int) -> None:
+        self._progress.pop(index, None)
+        self._done[index] = None
         while len(self._done) > 256:
             del self._done[next(iter(self._done))]
 
@@ -321,9 +351,15 @@ class DofbotArm(Arm):
     def is_done(self, motion: Motion) -> bool:
         """Non-blocking: False before the expected end; then one read-back of each servo still
         to arrive. ``MotionTimeout`` (naming them) once ``arrival_timeout_s`` has passed after
-        the expected end; ``ArmError`` for a motion cancelled by ``stop``."""
+        the expected end; ``ArmError`` for a motion cancelled by ``stop`` or superseded by a
+        later one."""
         if motion.index in self._done:
             return True
+        later = self._superseded.get(motion.index)
+        if later is not None:
+            raise ArmError(f"{motion.kind} (motion {motion.index}) was superseded by motion "
+                           f"{later}: the DOFBOT has no queue, a new command retargets the "
+                           "servos it addresses")
         if motion.epoch != self._epoch:
             raise ArmError(f"{motion.kind} (motion {motion.index}) was cancelled by stop()")
         prog = self._progress.get(motion.index)

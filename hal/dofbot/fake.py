@@ -9,8 +9,11 @@ degrees (servo 6 the gripper: open 30, grasp 125, release 90). Kinematics and li
 Like the board, a new command *retargets* the servos it addresses at once (there is no queue):
 each servo moves linearly from where it is to its new target over the command's time, which is
 the largest travel / ``speed_dps`` (at least ``min_move_s``; the gripper at least ``gripper_s``).
-A motion is done when its time is over. ``joints()``/``pose()`` read back the true interpolated
-angles at the clock's time (``angles()``), as the board's read-back does. Every command is
+A motion is done when its time is over; one whose servos a later command retargets before
+then is *superseded* and one still running at a ``stop()`` (or an alarm that ``clear_alarms``
+clears) is *cancelled*: ``is_done`` raises ``ArmError`` saying which, as the driver does.
+``joints()``/``pose()`` read back the true interpolated angles at the clock's time
+(``angles()``), as the board's read-back does. Every command is
 recorded (``commands``, as ``hal.fake.FakeCommand``). Faults on demand, as ``hal.fake.FakeArm``:
 ``schedule_alarm`` (the real board has no alarms; this stands for any motion failure: servos
 freeze where they are and ``is_done`` raises ``AlarmError``), ``stall`` (servos make no
@@ -26,12 +29,19 @@ from dataclasses import dataclass, field
 from hal.arm import Alarm, Arm, ArmInfo, Motion, Pose, check_finite
 from hal.clock import Clock, ManualClock
 from hal.dofbot.kinematics import DofbotKinematics
-from hal.errors import AlarmError, NotRespondingError, NotSupportedError, UnreachableError
+from hal.errors import (
+    AlarmError,
+    ArmError,
+    NotRespondingError,
+    NotSupportedError,
+    UnreachableError,
+)
 from hal.fake import FakeCommand
 
 GRIPPER_ANGLES = {"open": 30.0, "close": 125.0, "off": 90.0, "release": 90.0}
 SPANS = (180.0, 180.0, 180.0, 180.0, 270.0, 180.0)
 _NAMES = [f"s{i}" for i in range(1, 7)]
+_KEEP = 1024  #: finished / superseded motions remembered (tracking sends one every frame)
 
 
 @dataclass
@@ -69,7 +79,11 @@ class FakeDofbot(Arm):
         self._servos = [_Servo(float(a), float(a)) for a in self.start]
         self._index = 0
         self._epoch = 0
-        self._ends: dict[int, float] = {}
+        self._ends: dict[int, float] = {}  # motion index -> clock time its servos arrive
+        self._running: dict[int, dict[int, float]] = {}  # unfinished motion -> servo targets
+        self._superseded: dict[int, int] = {}  # motion index -> the one that retargeted it
+        self._stopped_at: dict[int, float] = {}  # epoch -> clock time its motions were halted
+        self._alarm_t = 0.0
         self._alarms: set[int] = set()
         self._scheduled: list[tuple[float, int]] = []
         self._stalled_at: float | None = None
@@ -117,7 +131,8 @@ class FakeDofbot(Arm):
         now = self.clock.now()
         due = [(t, c) for t, c in self._scheduled if t <= now]
         if due:
-            self._freeze(min(t for t, _ in due))
+            self._alarm_t = min(t for t, _ in due)
+            self._freeze(self._alarm_t)
             self._alarms.update(c for _, c in due)
             self._scheduled = [(t, c) for t, c in self._scheduled if t > now]
 
@@ -150,9 +165,30 @@ class FakeDofbot(Arm):
             sv = self._servos[i]
             sv.start, sv.target, sv.t0, sv.duration = current[i], float(a), now, duration
         self._index += 1
+        self._supersede(self._index, targets, now)
         self._ends[self._index] = now + duration
+        self._running[self._index] = {i: float(a) for i, a in targets.items()}
+        for d in (self._ends, self._superseded):
+            while len(d) > _KEEP:
+                del d[next(iter(d))]
         return Motion(kind, self._index, tuple(map(float, shown)), now, duration,
                       self._epoch)
+
+    def _supersede(self, index: int, targets: dict[int, float], now: float) -> None:
+        """Motions still running that ``targets`` sends a servo of elsewhere will not arrive."""
+        for old, servos in list(self._running.items()):
+            if self._ends.get(old, 0.0) <= now + 1e-9:
+                del self._running[old]  # finished already
+            elif any(i in servos and abs(servos[i] - float(a)) > 1e-6
+                     for i, a in targets.items()):
+                del self._running[old]
+                self._superseded[old] = index
+
+    def _cancel_running(self, t: float) -> None:
+        """Motions of this epoch not finished by clock time ``t`` are cancelled."""
+        self._stopped_at[self._epoch] = t
+        self._epoch += 1
+        self._running.clear()
 
     # -- Arm ----------------------------------------------------------------------------------
     def info(self) -> ArmInfo:
@@ -178,8 +214,11 @@ class FakeDofbot(Arm):
         return self.alarms_now()
 
     def clear_alarms(self) -> None:
+        """Clear the alarms; the motions they interrupted are cancelled (they do not resume)."""
         self._record("clear_alarms")
         self._advance()
+        if self._alarms:
+            self._cancel_running(self._alarm_t)
         self._alarms.clear()
 
     def check_target(self, x: float, y: float, z: float, r: float = 0.0, *,
@@ -238,17 +277,30 @@ class FakeDofbot(Arm):
         self.buzzes.append(self.clock.now())
 
     def stop(self) -> None:
+        """Hold every servo where it is; motions not finished by now are cancelled."""
         self._record("stop")
-        self._freeze(self.clock.now())
-        self._epoch += 1
+        self._advance()
+        now = self.clock.now() if self._stalled_at is None else self._stalled_at
+        self._freeze(now)
+        self._cancel_running(now)
 
     def is_done(self, motion: Motion) -> bool:
+        """True once the motion's time is over; ``AlarmError`` while an alarm is active;
+        ``ArmError`` for a motion superseded by a later one or cancelled by ``stop()``."""
         self._check("is_done")
         self._advance()
         if self._alarms:
             raise AlarmError(self.alarms_now())
+        later = self._superseded.get(motion.index)
+        if later is not None:
+            raise ArmError(f"{motion.kind} (motion {motion.index}) was superseded by motion "
+                           f"{later}: the DOFBOT has no queue, a new command retargets the "
+                           "servos it addresses")
         if motion.epoch != self._epoch:
-            return True  # a stop() held the servos: nothing more will happen for it
+            end = self._ends.get(motion.index, math.inf)
+            if end <= self._stopped_at.get(motion.epoch, -math.inf) + 1e-9:
+                return True  # it had finished before the stop
+            raise ArmError(f"{motion.kind} (motion {motion.index}) was cancelled by stop()")
         if self._stalled_at is not None:
             return False
         return self.clock.now() >= self._ends.get(motion.index, math.inf) - 1e-9
