@@ -1,6 +1,8 @@
-"""Machine configuration files (YAML) → the configuration dataclasses.
+"""Machine configuration files (YAML) → the configuration dataclasses, and ``ConfigError``, the
+error for a configuration that cannot be used (a ``ValueError``: the command line prints it as
+one line and exits 1).
 
-A pick-and-place configuration file::
+A pick-and-place configuration file (``load_pick_config``)::
 
     version: 1
     pick:                      # armsm.plan.PickConfig fields
@@ -14,40 +16,84 @@ A pick-and-place configuration file::
     bricks:                    # vision.bricks config (config_from_dict), optional
       ...
 
-Unknown keys are refused with their names, so a typo is not silently ignored.
+A track-and-grasp configuration file (``load_track_config``): ``version: 1`` and top-level
+``armsm.trackconfig.TrackConfig`` fields with plain values (numbers, lists, strings), applied
+over the seed's preset (or the simulator's variant of it)::
+
+    version: 1
+    settle_s: 0.3
+    distance_mm: [180, 300]
+    servo: jacobian
+
+Unknown keys are refused with their names, so a typo is not silently ignored. The dataclass
+modules are imported where they are used: ``armsm.trackconfig`` raises ``ConfigError`` too.
 """
 
 from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from armsm.pick import PickMachineConfig
-from armsm.plan import PickConfig
-from calib.files import CalibrationFileError, read_yaml
+if TYPE_CHECKING:
+    from armsm.pick import PickMachineConfig
+    from armsm.trackconfig import TrackConfig
 
 CONFIG_VERSION = 1
 
 
-def _fields(cls: type, doc: dict, where: str) -> dict:
-    names = {f.name for f in dataclasses.fields(cls)}
+class ConfigError(ValueError):
+    """A machine configuration (file or values) that cannot be used: unreadable, another
+    version, unknown keys, or values out of range; the message names the file or field."""
+
+
+def read_config_file(path: str | Path) -> dict:
+    """The YAML mapping in the configuration file ``path`` (an empty file: ``{}``);
+    ``ConfigError`` naming the file when it cannot be read, is not YAML or not a mapping."""
+    import yaml
+
+    try:
+        doc = yaml.safe_load(Path(path).read_text())
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: not valid YAML ({exc})") from None
+    if doc is None:
+        return {}
+    if not isinstance(doc, dict):
+        raise ConfigError(f"{path}: not a YAML mapping")
+    return doc
+
+
+def _version(doc: dict, where: str) -> dict:
+    """``doc`` without its ``version`` key, which must be ``CONFIG_VERSION`` (or absent)."""
+    doc = dict(doc)
+    version = doc.pop("version", CONFIG_VERSION)
+    if version != CONFIG_VERSION:
+        raise ConfigError(f"{where}: version {version!r}, this armsm reads version "
+                          f"{CONFIG_VERSION}")
+    return doc
+
+
+def _fields(cls: type, doc: dict, where: str, exclude: frozenset[str] = frozenset()) -> dict:
+    names = {f.name for f in dataclasses.fields(cls)} - exclude
     unknown = sorted(set(doc) - names)
     if unknown:
-        raise CalibrationFileError(f"{where}: unknown key(s) {', '.join(unknown)} "
-                                   f"(allowed: {', '.join(sorted(names))})")
+        raise ConfigError(f"{where}: unknown key(s) {', '.join(unknown)} "
+                          f"(allowed: {', '.join(sorted(names))})")
     return dict(doc)
 
 
 def pick_config_from_dict(doc: dict, where: str = "config") -> PickMachineConfig:
-    """Validate a pick-and-place configuration document."""
+    """Validate a pick-and-place configuration document; ``ConfigError`` says what is wrong."""
+    from armsm.pick import PickMachineConfig
+    from armsm.plan import PickConfig
+
     if not isinstance(doc, dict):
-        raise CalibrationFileError(f"{where}: not a YAML mapping")
-    doc = dict(doc)
-    version = doc.pop("version", CONFIG_VERSION)
-    if version != CONFIG_VERSION:
-        raise CalibrationFileError(f"{where}: version {version!r}, this armsm reads "
-                                   f"version {CONFIG_VERSION}")
-    kw = _fields(PickMachineConfig, doc, where)
+        raise ConfigError(f"{where}: not a YAML mapping")
+    kw = _fields(PickMachineConfig, _version(doc, where), where)
+    if "vision" in kw:
+        raise ConfigError(f"{where}: 'vision' settings are not configurable from a file yet")
     try:
         if "pick" in kw:
             pick = _fields(PickConfig, kw["pick"] or {}, f"{where} (pick)")
@@ -64,14 +110,45 @@ def pick_config_from_dict(doc: dict, where: str = "config") -> PickMachineConfig
             from vision.bricks import config_from_dict
 
             kw["bricks"] = config_from_dict(kw["bricks"])
-        if "vision" in kw:
-            raise CalibrationFileError(f"{where}: 'vision' settings are not configurable "
-                                       "from a file yet")
         return PickMachineConfig(**kw)
+    except ConfigError:
+        raise  # already names where (an unknown key under pick)
     except (TypeError, ValueError) as exc:
-        raise CalibrationFileError(f"{where}: {exc}") from None
+        raise ConfigError(f"{where}: {exc}") from None
 
 
 def load_pick_config(path: str | Path) -> PickMachineConfig:
-    """Read a pick-and-place configuration file."""
-    return pick_config_from_dict(read_yaml(path) or {}, str(path))
+    """Read a pick-and-place configuration file (``ConfigError`` naming the file)."""
+    return pick_config_from_dict(read_config_file(path), str(path))
+
+
+#: ``TrackConfig`` fields a track configuration file cannot set (not plain values)
+TRACK_FILE_EXCLUDED = frozenset({"pid_x", "pid_y", "mapping", "vision", "timeouts"})
+
+
+def track_config_from_dict(doc: dict, where: str = "config",
+                           simulator: bool = False) -> TrackConfig:
+    """Validate a track-and-grasp configuration document: top-level ``TrackConfig`` fields
+    (lists become tuples) over the seed's preset, or ``sim_config``'s with ``simulator``;
+    ``ConfigError`` says what is wrong."""
+    from armsm.trackconfig import TrackConfig, sim_config
+
+    if not isinstance(doc, dict):
+        raise ConfigError(f"{where}: not a YAML mapping")
+    doc = _fields(TrackConfig, _version(doc, where), where, TRACK_FILE_EXCLUDED)
+    kw = {k: tuple(v) if isinstance(v, list) else v for k, v in doc.items()}
+    try:
+        return sim_config(**kw) if simulator else TrackConfig.from_preset(**kw)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"{where}: {exc}") from None
+
+
+def load_track_config(path: str | Path | None, simulator: bool = False) -> TrackConfig:
+    """The track-and-grasp configuration: the seed's preset (``simulator``: its variant for
+    the wrist-camera simulator, ``sim_config``), then the top-level ``TrackConfig`` fields of
+    the YAML file ``path`` when given (``ConfigError`` naming the file)."""
+    if path is None:
+        from armsm.trackconfig import TrackConfig, sim_config
+
+        return sim_config() if simulator else TrackConfig.from_preset()
+    return track_config_from_dict(read_config_file(path), str(path), simulator)

@@ -28,20 +28,23 @@ from typing import Any, ClassVar, TextIO
 
 from transitions.extensions import HierarchicalMachine
 
+from hal.arm import Motion
 from hal.clock import Clock, SystemClock
 from hal.errors import HalError, NotRespondingError
 
 SEP = "_"  # transitions' default nested-state separator; state names never contain it
 
 
-def _jsonable(value: Any) -> Any:
-    """``value`` made JSON-serialisable (tuples, numpy scalars/arrays, dataclasses)."""
+def jsonable(value: Any) -> Any:
+    """``value`` made JSON-serialisable: objects with ``as_dict()`` by their dict, dict keys as
+    strings, tuples as lists, numpy scalars/arrays by ``tolist()``, non-finite floats as None;
+    anything else unchanged. Units are kept as they are (no conversion)."""
     if hasattr(value, "as_dict"):
-        return _jsonable(value.as_dict())
+        return jsonable(value.as_dict())
     if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
+        return {str(k): jsonable(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
+        return [jsonable(v) for v in value]
     if hasattr(value, "tolist"):
         return value.tolist()
     if isinstance(value, float) and not math.isfinite(value):
@@ -64,7 +67,7 @@ class Event:
 
     def as_dict(self) -> dict:
         return {"time": round(self.t, 6), "kind": self.kind, "from": self.src, "to": self.dst,
-                "trigger": self.trigger, "reason": self.reason, "data": _jsonable(self.data)}
+                "trigger": self.trigger, "reason": self.reason, "data": jsonable(self.data)}
 
 
 class EventLog:
@@ -98,6 +101,12 @@ class MachineBase:
     fires ``recover`` (subclasses route it to ``RECOVERY_STATE``). ``timeouts`` maps a state
     name (full nested name or a parent) to seconds; exceeding it fires ``fault`` with a reason
     naming the state.
+
+    What the machines' handlers share: a motion is started on entering a state and handed to
+    ``begin_motion`` (its deadline: expected time + ``motion_margin_s``), and polled once per
+    frame with ``motion_finished()`` (a motion past its deadline is a fault); a handler that
+    needs frames takes this step's with ``frame_or_timeout()`` (no frame for
+    ``camera_timeout_s`` is a fault; ``restart_camera_timeout()`` on entering such a state).
     """
 
     STATES: ClassVar[list] = []
@@ -113,7 +122,8 @@ class MachineBase:
     ]
 
     def __init__(self, clock: Clock | None = None, log: EventLog | None = None,
-                 timeouts: dict[str, float] | None = None) -> None:
+                 timeouts: dict[str, float] | None = None, *, motion_margin_s: float = 10.0,
+                 camera_timeout_s: float = 2.0) -> None:
         self.clock = clock or SystemClock()
         self.log = log or EventLog()
         self.timeouts = dict(timeouts or {})
@@ -121,10 +131,23 @@ class MachineBase:
         self.entered_at = self.now
         self.frame: Any = None
         self.steps = 0
+        #: a motion may take its expected time plus this (s) before ``motion_finished`` faults
+        self.motion_margin_s = float(motion_margin_s)
+        #: no frame for longer than this (s) makes ``frame_or_timeout`` fault
+        self.camera_timeout_s = float(camera_timeout_s)
+        #: the motion the machine waits for (``begin_motion``) and when it must be done by
+        #: (clock time, s: started + expected time + ``motion_margin_s``)
+        self.motion: Motion | None = None
+        self.deadline = 0.0
+        #: clock time (s) of the last frame ``frame_or_timeout`` received, or of the last
+        #: ``restart_camera_timeout``
+        self.last_frame_t = self.now
         #: work cycles completed: the machine is back where a cycle starts (pick: homed after
         #: carrying out a plan, finding nothing to do, or recovering from a fault; track: back
         #: at the recognition posture after placing a tag, or at rest after a fault)
         self.cycles = 0
+        #: ``stop()`` was called (a requested stop, not one caused by an error)
+        self.stop_requested = False
         self._pending_entry: str | None = None
         self._transition_listeners: list[Callable[[Event], None]] = []
         self._decision_listeners: list[Callable[[Event], None]] = []
@@ -241,6 +264,46 @@ class MachineBase:
                 fn()
         raise RuntimeError(f"{type(self).__name__}: entry actions keep changing state")
 
+    # -- motions and frames: what every machine's handlers share ----------------------------
+    def begin_motion(self, motion: Motion) -> Motion:
+        """Wait for ``motion`` (just started on the arm) from now on: ``motion_finished`` polls
+        it, and it must be done by now + its expected time + ``motion_margin_s`` (clock s).
+        Returns ``motion``."""
+        self.motion = motion
+        self.deadline = self.now + motion.expected_s + self.motion_margin_s
+        return motion
+
+    def motion_finished(self, what: str | None = None) -> bool:
+        """Poll the current motion: True once the arm has finished it. Past its deadline (see
+        ``begin_motion``) the machine faults ("timeout: WHAT (KIND) did not finish by S s";
+        ``what``: the state's name unless given, S: seconds after the motion started) and
+        this returns False, as it does while the motion runs."""
+        m = self.motion
+        if self.arm.is_done(m):
+            return True
+        if self.now > self.deadline:
+            self.fire("fault", f"timeout: {what or self.state} ({m.kind}) did not finish by "
+                               f"{self.deadline - m.started:.1f} s")
+        return False
+
+    def restart_camera_timeout(self) -> None:
+        """Count the camera timeout from now (on entering a state that needs frames)."""
+        self.last_frame_t = self.now
+
+    def frame_or_timeout(self) -> Any:
+        """This step's frame, or None; with none for longer than ``camera_timeout_s`` since the
+        last one (or ``restart_camera_timeout``), the machine faults ("camera stopped: no
+        frame for S s while STATE")."""
+        f = self.frame
+        if f is None:
+            gone = self.now - self.last_frame_t
+            if gone > self.camera_timeout_s:
+                self.fire("fault", f"camera stopped: no frame for {gone:.1f} s while "
+                                   f"{self.state}")
+            return None
+        self.last_frame_t = self.now
+        return f
+
     def on_timeout(self, limit: float) -> None:
         """Called when the current state outlived its timeout; default: ``fault``."""
         self.fire("fault", f"timeout: {self.state} took more than {limit:g} s")
@@ -264,6 +327,7 @@ class MachineBase:
         """Halt the arm now and go to ``stopped`` (from any state); an arm that cannot be
         halted is noted in the reason."""
         self.now = self.clock.now()
+        self.stop_requested = True
         if self.arm is not None:
             try:
                 self.arm.stop()

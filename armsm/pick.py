@@ -28,7 +28,7 @@ from armsm.perceive import Observation, TablePerception
 from armsm.plan import PickConfig, Plan, Step, cluster, plan_pick_and_place
 from calib.locate import Located
 from calib.table import TableCalibration
-from hal.arm import Arm, Motion
+from hal.arm import Arm
 from hal.clock import Clock
 from vision.bricks import BrickConfig, default_config
 from vision.detect import DetectorConfig
@@ -37,26 +37,31 @@ from vision.pipeline import VisionConfig
 
 @dataclass
 class PickMachineConfig:
-    """Everything the pick-and-place machine needs besides the arm and the table calibration.
+    """Everything the pick-and-place machine needs besides the arm and the table calibration
+    (each field is documented where it is declared)."""
 
-    ``perceive_frames``: frames observed before planning; ``min_seen``: frames a brick or drop
-    tag must be seen in to count; ``cluster_mm``: observations of one object across frames lie
-    within this; ``motion_margin_s``: a motion may take its expected time plus this;
-    ``camera_timeout_s``: no frame for this long while perceiving is a fault. The detector
-    runs at full resolution with ``quad_sigma`` 0.8: on a noisy image (sigma 2 grey levels) that
-    is about 8x faster than no blur, and edge refinement still uses the sharp image.
-    """
-
+    #: how bricks are picked and placed (drop tags by colour, heights, move modes)
     pick: PickConfig = field(default_factory=PickConfig)
+    #: the per-frame vision step. The detector runs at full resolution with ``quad_sigma`` 0.8:
+    #: on a noisy image (sigma 2 grey levels) that is about 8x faster than no blur, and edge
+    #: refinement still uses the sharp image
     vision: VisionConfig = field(default_factory=lambda: VisionConfig(
         detector=DetectorConfig(quad_decimate=1.0, quad_sigma=0.8), roi_tracking=False))
+    #: the brick colours (HSV ranges) and blob limits
     bricks: BrickConfig = field(default_factory=default_config)
+    #: camera frames observed while perceiving before planning
     perceive_frames: int = 5
+    #: frames a brick or drop tag must be seen in to count
     min_seen: int = 3
+    #: observations of one object across frames lie within this of each other (mm, table)
     cluster_mm: float = 12.0
+    #: a motion may take its expected time plus this (s) before it is a fault
     motion_margin_s: float = 10.0
+    #: no frame for this long (s) while perceiving is a fault
     camera_timeout_s: float = 2.0
+    #: go home after a plan is carried out (or when there is nothing to do)
     home_when_done: bool = True
+    #: per-state timeouts (s) by state name (a parent's covers its children)
     timeouts: dict[str, float] = field(default_factory=lambda: {
         "perceiving": 30.0, "homing": 60.0})
 
@@ -103,7 +108,9 @@ class PickAndPlace(MachineBase):
                  config: PickMachineConfig | None = None, *, clock: Clock | None = None,
                  log: EventLog | None = None) -> None:
         self.config = config or PickMachineConfig()
-        super().__init__(clock or arm.clock, log, self.config.timeouts)
+        super().__init__(clock or arm.clock, log, self.config.timeouts,
+                         motion_margin_s=self.config.motion_margin_s,
+                         camera_timeout_s=self.config.camera_timeout_s)
         self.arm, self.table = arm, table
         self.pick = self.config.pick
         self.perception: TablePerception | None = None
@@ -112,14 +119,11 @@ class PickAndPlace(MachineBase):
             self.perception = self.config.perception(table)
         self.plan: Plan | None = None
         self.index = 0
-        self.motion: Motion | None = None
-        self.deadline = 0.0
         self.pause_requested = False
         self.placed: list[int] = []
         self._bricks: list[Located] = []
         self._tags: dict[int, list[Located]] = {}
         self._frames = 0
-        self._last_frame_t = self.now
 
     # -- public control ----------------------------------------------------------------------
     def semaphore(self, color: str) -> None:
@@ -158,16 +162,12 @@ class PickAndPlace(MachineBase):
         if self.perception is not None:
             self.perception.reset()
         self._bricks, self._tags, self._frames = [], {}, 0
-        self._last_frame_t = self.now
+        self.restart_camera_timeout()
 
     def step_perceiving(self) -> None:
-        f = self.frame
+        f = self.frame_or_timeout()
         if f is None:
-            if self.now - self._last_frame_t > self.config.camera_timeout_s:
-                self.fire("fault", f"camera stopped: no frame for "
-                                   f"{self.now - self._last_frame_t:.1f} s while perceiving")
             return
-        self._last_frame_t = self.now
         if isinstance(f, Observation):
             obs = f
             self._table_z(obs.table_z_mm)
@@ -219,25 +219,18 @@ class PickAndPlace(MachineBase):
         trigger = {"move": "next_move", "grip": "next_grip", "release": "next_release"}[s.kind]
         self.fire(trigger, reason or s.note, step=self.index, **s.as_dict())
 
-    def _begin(self, motion: Motion) -> None:
-        self.motion = motion
-        self.deadline = self.now + motion.expected_s + self.config.motion_margin_s
-
     def enter_executing_move(self) -> None:
         s = self.current
-        self._begin(self.arm.move_to(*s.target, mode=s.mode))
+        self.begin_motion(self.arm.move_to(*s.target, mode=s.mode))
 
     def enter_executing_grip(self) -> None:
-        self._begin(self.arm.gripper("close"))
+        self.begin_motion(self.arm.gripper("close"))
 
     def enter_executing_release(self) -> None:
-        self._begin(self.arm.gripper("open"))
+        self.begin_motion(self.arm.gripper("open"))
 
     def step_executing(self) -> None:
-        if not self.arm.is_done(self.motion):
-            if self.now > self.deadline:
-                self.fire("fault", f"timeout: {self.current.note} ({self.motion.kind}) did not "
-                                   f"finish by {self.deadline - self.motion.started:.1f} s")
+        if not self.motion_finished(self.current.note):
             return
         s = self.current
         if s.kind == "release":
@@ -257,9 +250,10 @@ class PickAndPlace(MachineBase):
             self.fire("home", "plan complete")
 
     def enter_homing(self) -> None:
-        self._begin(self.arm.home())
+        self.begin_motion(self.arm.home())
 
     def step_homing(self) -> None:
+        # no motion deadline here: homing has its own state timeout (``timeouts["homing"]``)
         if self.arm.is_done(self.motion):
             self.cycles += 1
             self.fire("homed", "at home")

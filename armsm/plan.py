@@ -17,30 +17,35 @@ from hal.errors import UnreachableError
 
 @dataclass(frozen=True)
 class PickConfig:
-    """How bricks are picked and placed.
+    """How bricks are picked and placed (each field is documented where it is declared).
+    Heights are relative to the table plane ``table_z_mm``; positions are in the arm frame."""
 
-    ``drop_tags`` maps a brick colour to the id of its drop-off tag (the seed's red → 3,
-    black → 2, white → 1). Heights are relative to the table plane (``table_z_mm`` in the arm
-    frame): the gripper closes ``grip_depth_mm`` below a brick's top, travels ``approach_mm``
-    above it, and releases with the brick's bottom ``release_clearance_mm`` above the table.
-    ``gripper_yaw_offset_deg`` is the end-effector r that closes the jaws across a brick whose
-    long side lies along the arm's x axis. ``brick_size_mm`` (length, width) is one brick's
-    footprint: a blob whose measured size differs by more than ``size_tolerance_mm`` on either
-    side is skipped — two bricks of one colour touching make one blob, and gripping its centre
-    grips neither (None: no check). Seen off-axis, side faces add up to ~2.5 mm to a blob.
-    """
-
+    #: brick colour -> id of its drop-off tag (the seed's red -> 3, black -> 2, white -> 1)
     drop_tags: dict[str, int] = field(
         default_factory=lambda: {"red": 3, "black": 2, "white": 1})
+    #: z of the table plane in the arm frame (mm; the machine takes it from the calibration)
     table_z_mm: float = -60.0
+    #: a brick's height above the table (mm)
     brick_height_mm: float = 15.0
+    #: the gripper closes this far below a brick's top (mm)
     grip_depth_mm: float = 8.0
+    #: travel height above a brick's top (mm)
     approach_mm: float = 40.0
+    #: a brick is released with its bottom this far above the table (mm)
     release_clearance_mm: float = 2.0
+    #: the end-effector r (deg) that closes the jaws across a brick whose long side lies along
+    #: the arm's x axis
     gripper_yaw_offset_deg: float = 90.0
+    #: the arm's mode for moves between bricks and tags (``jump``, ``movj`` or ``movl``)
     travel_mode: str = "jump"
+    #: the arm's mode for the moves down to and up from a brick or tag
     descend_mode: str = "movl"
+    #: one brick's footprint (length, width mm); None: no size check. A blob whose measured
+    #: size differs by more than ``size_tolerance_mm`` on either side is skipped: two bricks
+    #: of one colour touching make one blob, and gripping its centre grips neither
     brick_size_mm: tuple[float, float] | None = (30.0, 15.0)
+    #: how far a blob's measured length or width may differ from ``brick_size_mm`` (mm; seen
+    #: off-axis, side faces add up to ~2.5 mm to a blob)
     size_tolerance_mm: float = 6.0
 
 

@@ -18,7 +18,7 @@ The vendor PID is in effect an integral controller (~0.3 deg/s per px): slow (ti
 faster law the machine uses by default: the pixel error of the located tag point is turned into
 the servo change that centres it (first order, from the numerical image Jacobian at the joints
 the arm has now), rate-limited per command; the servos' own motion time then does the
-smoothing (see ``armsm.track``).
+smoothing (``armsm.visualservo`` runs it for the track machine).
 """
 
 from __future__ import annotations

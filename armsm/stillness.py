@@ -4,10 +4,21 @@ camera's view (from the pixels: precise) and along it (from the depth: coarse), 
 upper confidence bound, and a change test on the newest frames. Plain floats and running sums:
 the window is ~10 points, where numpy's per-call overhead would dominate.
 
-``config`` below is a ``armsm.track.TrackConfig``; the fields read are ``settle_s``,
+The grasp decision is not a frame count and does not wait for the servo. The located points of
+the last ``settle_s`` (one track; ``StillnessTracker``) are fitted with a line against time:
+the tag's arm-frame velocity, split into across the view and along it, each with an upper
+confidence bound (speed + ``still_sigmas`` std, the std from the fit residuals, floored by
+``lateral_sigma_floor_mm``/``depth_sigma_floor_mm``), and a change test on the newest frames
+(a creep that began a few frames ago). ``still``: both bounds under
+``still_mm_s``/``still_axial_mm_s`` and the change test passed. A tag the arm follows
+perfectly is still in the image; only this arm-frame estimate sees it move, and the camera's
+own motion is in it through FK, so the arm need not have settled. The fit keeps running sums
+of the window (plain floats), updated as frames come and go.
+
+``config`` below is a ``armsm.trackconfig.TrackConfig``; the fields read are ``settle_s``,
 ``min_depth_frames``, ``still_mm_s``, ``still_axial_mm_s``, ``still_sigmas``,
-``lateral_sigma_floor_mm``, ``depth_sigma_floor_mm`` and ``depth_step_mm``. Units: mm, s,
-mm/s; points in the arm frame, the axis a unit vector there.
+``lateral_sigma_floor_mm``, ``depth_sigma_floor_mm``, ``depth_step_mm`` and ``lead_frames``.
+Units: mm, s, mm/s; points in the arm frame, the axis a unit vector there.
 
 Depth comes in steps (``depth_step_mm``: 1 mm readings). While the arm settles the camera
 drifts a fraction of a mm along the view, so a still tag's depth is read as one value and then
@@ -26,10 +37,11 @@ the view (a tag on the table moving at v moves at >= 0.9 v across a view looking
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import TYPE_CHECKING, NamedTuple
 
 if TYPE_CHECKING:
-    from armsm.track import TrackConfig
+    from armsm.trackconfig import TrackConfig
 
 
 class ArmMotion(NamedTuple):
@@ -66,7 +78,8 @@ class ArmMotion(NamedTuple):
                 f"{self.n} frames")
 
 
-def _sums(w, lo: int, hi: int, t0: float, x0: float, y0: float, z0: float) -> tuple:
+def window_sums(w: Sequence, lo: int, hi: int, t0: float, x0: float, y0: float,
+                z0: float) -> tuple:
     """Sums over the window entries ``w[lo:hi]`` ((time, (x, y, z)) pairs), times and points
     shifted by ``t0`` and ``(x0, y0, z0)`` (a point of the window, so that the centred moments
     below lose nothing to cancellation): (n, St, Stt, Sx, Sy, Sz, Stx, Sty, Stz, Sxx, Syy, Szz,
@@ -95,7 +108,7 @@ def _sums(w, lo: int, hi: int, t0: float, x0: float, y0: float, z0: float) -> tu
 
 
 def line_fit(s: tuple) -> tuple:
-    """Least-squares line against time from ``_sums``: (mean time, sum of squared centred
+    """Least-squares line against time from ``window_sums``: (mean time, sum of squared centred
     times, mean point, velocity, residual scatter (Sxx, Syy, Szz, Sxy, Sxz, Syz): the sums of
     products of the residuals, i.e. the centred scatter minus what the line explains), all in
     the shifted coordinates of the sums."""
@@ -142,7 +155,7 @@ def _minus(a: tuple, b: tuple) -> tuple:
 
 class Window(list):
     """The stillness window: (time, (x, y, z)) entries (plain floats), oldest first, with the
-    running ``_sums`` of all of them (``sums``) about the reference ``ref`` (time, x, y, z of
+    running ``window_sums`` of all of them (``sums``) about the reference ``ref`` (time, x, y, z of
     an entry), updated as entries come (``add``) and go (``drop_before``) instead of summed
     again every frame. Rebuilt from scratch about its oldest entry once every entry there was
     at the last rebuild has left, so the shift stays within about two windows of motion and
@@ -204,13 +217,13 @@ class Window(list):
             return
         t0, (x0, y0, z0) = self[0]
         self.ref = (t0, x0, y0, z0)
-        self.sums = list(_sums(self, 0, len(self), t0, x0, y0, z0))
+        self.sums = list(window_sums(self, 0, len(self), t0, x0, y0, z0))
         self._left = len(self)
 
     def tail(self, k: int) -> tuple:
-        """``_sums`` of the newest ``k`` entries about ``ref`` (``sums[0]``, the count, is a
+        """``window_sums`` of the newest ``k`` entries about ``ref`` (``sums[0]``, the count, is a
         float in the running sums)."""
-        return _sums(self, len(self) - k, len(self), *self.ref)
+        return window_sums(self, len(self) - k, len(self), *self.ref)
 
 
 def fit_motion(config: TrackConfig, times, points, axis) -> ArmMotion | None:
@@ -269,7 +282,7 @@ def _recent_ok(config: TrackConfig, early: tuple, late: tuple, a) -> bool:
     """Change test: the mean of the newest ``RECENT`` points must sit where the earlier ones
     sat (their mean; the residual noise of a line through them, floored, gives the std), within
     ``still_sigmas`` std, across and along the view apart. The line fit over the whole window
-    dilutes a creep that began a few frames ago; this does not. ``early``/``late``: ``_sums``
+    dilutes a creep that began a few frames ago; this does not. ``early``/``late``: ``window_sums``
     of the earlier and the newest points (same shift); ``a``: the unit axis."""
     ne, m = early[0], late[0]
     _, _, pm, _, scatter = line_fit(early)
@@ -282,3 +295,51 @@ def _recent_ok(config: TrackConfig, early: tuple, late: tuple, a) -> bool:
     # a whole step without any motion
     return d_lat < k * s_lat * scale and \
         max(0.0, abs(d_ax) - max(0.0, config.depth_step_mm)) < k * s_ax * scale
+
+
+class StillnessTracker:
+    """The followed tag's located arm-frame points over the last ``settle_s`` (one track: a
+    new track serial starts afresh), the motion fitted to them at every located frame
+    (``motion``), and the feed-forward velocity of the visual servo (``lead``: a line through
+    the newest ``lead_frames`` points, short so that it lets go within ~0.1 s of a stop and
+    the arm does not overshoot; the noise it lets through is ~0.2 mm/s here)."""
+
+    def __init__(self, config: TrackConfig) -> None:
+        self.config = config
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the window (a new search)."""
+        self.window = Window()
+        self.serial: object = None
+        #: the tag's arm-frame motion at the latest located frame, or None (too few points in
+        #: the window, or no point in that frame)
+        self.motion: ArmMotion | None = None
+        #: the arm-frame velocity (mm/s) through the newest ``lead_frames`` points at the latest
+        #: located frame, or None
+        self.lead: tuple[float, float, float] | None = None
+
+    def update(self, serial: object, t: float, point: tuple[float, float, float] | None,
+               axis: tuple[float, float, float] | None) -> ArmMotion | None:
+        """One frame of the track ``serial`` exposed at ``t`` (s): its located arm-frame
+        ``point`` (mm; None: no valid depth in this frame) and the camera's optical ``axis``
+        (unit, arm frame; needed with a point). Points older than ``settle_s`` leave the
+        window. Returns (and keeps) the fitted motion, None without a point or with too few."""
+        cfg = self.config
+        w = self.window
+        if serial != self.serial:
+            self.serial = serial
+            self.window = w = Window()
+        if point is not None:
+            w.add(t, point)
+        w.drop_before(t - cfg.settle_s - 1e-6)
+        self.motion, self.lead = None, None
+        if point is None:
+            return None
+        n, k = len(w), cfg.lead_frames
+        if n >= max(3, k):
+            _, den, _, vel, _ = line_fit(w.tail(k))
+            self.lead = vel if den > 0 else None
+        late = w.tail(RECENT) if n >= RECENT + 4 else None
+        self.motion = fit_window(cfg, w, axis, late)
+        return self.motion

@@ -83,6 +83,7 @@ def test_good_scene_exact_states_and_commands(table):
     assert states[-3:] == ["done", "homing", "waiting"]
     assert states.count("executing_grip") == 3 and states.count("executing_release") == 3
     assert rig.m.summary()["placed"] == 3
+    assert rig.m.cycles == 1  # homed after carrying out the plan
 
 
 def test_nothing_happens_until_green(table):
@@ -142,8 +143,12 @@ def test_camera_that_stops_while_perceiving(table):
     rig.camera_on = False
     rig.run(lambda m: m.state == "waiting")
     assert rig.m.log.states() == ["waiting", "perceiving", "fault", "homing", "waiting"]
-    assert "camera stopped" in rig.m.fault_reason
+    assert rig.m.fault_reason.startswith("camera stopped: no frame for ")
+    assert rig.m.fault_reason.endswith(" s while perceiving")
+    t = {e.dst: e.t for e in rig.m.log.events if e.kind == "transition"}
+    assert t["fault"] - t["perceiving"] == pytest.approx(2.0, abs=1.5 / FPS)  # camera_timeout_s
     assert [c[0] for c in rig.commands()] == ["stop", "home"]
+    assert rig.m.cycles == 1  # homed after recovering from the fault
 
 
 def test_out_of_reach_bricks_are_skipped_with_reasons(table):

@@ -13,9 +13,15 @@ import numpy as np
 import pytest
 
 import hal
+from armsm.config import ConfigError
 from armsm.core import EventLog
+from armsm.grasp import Grasp, Refusal, locate, validate_grasp
+from armsm.joints import JointHistory
 from armsm.servo import JointMapping, Pid, PidGains, wrist_from_corners
-from armsm.track import SIM_FOLLOW, TrackAndGrasp, TrackConfig, locate, sim_config
+from armsm.track import TrackAndGrasp
+from armsm.trackconfig import SIM_FOLLOW, TrackConfig, sim_config
+from armsm.visualservo import ImageJacobian
+from armsm.wristcam import WristCamera
 from hal.camera import Camera, CameraFrame, record
 from hal.clock import ManualClock
 from hal.dofbot.fake import FakeDofbot
@@ -142,6 +148,7 @@ def test_good_scene_exact_states_and_commands(rec):
     assert len(grasp) == 1 and rig.m.summary()["grasps"] == 1 and rig.m.summary()["placed"] == 1
     buzz_t = next(c.t for c in rig.arm.commands if c.name == "buzzer")
     assert buzz_t == grasp[0].t  # the buzzer sounds on the decision
+    assert rig.m.cycles == 1  # back at the recognition posture after placing the tag
 
 
 def test_nothing_happens_until_go(rec):
@@ -164,6 +171,7 @@ def test_alarm_mid_move_faults_then_returns(rec):
     assert names[-4:] == ["move_joints", "stop", "clear_alarms", "move_joints"]
     assert rig.commands()[-1] == ("move_joints", *SIM_FOLLOW)
     assert rig.arm.alarms() == []
+    assert rig.m.cycles == 1  # at rest after the fault: the cycle ended there
 
 
 def test_tag_lost_while_settling_goes_searching(rec):
@@ -256,12 +264,17 @@ def test_motion_timeout_is_a_fault(rec):
     rig = Rig(rec["good"], config=sim_config(motion_margin_s=0.5))
     rig.m.go()
     rig.run(lambda m: m.state == "grasping_approach")
+    started, expected_s = rig.m.motion.started, rig.m.motion.expected_s  # the approach's
     rig.arm.stall()
     rig.run(lambda m: m.log.reasons("fault"))
     (reason,) = rig.m.log.reasons("fault")
     assert reason.startswith("timeout: grasping_approach (joints) did not finish")
+    fault_t = next(e.t for e in rig.m.log.events if e.trigger == "fault")
+    assert abs(fault_t - (started + expected_s + 0.5)) <= 2 / FPS  # expected time + margin
     rig.run(lambda m: m.state == "stopped")  # still stalled: returning cannot finish either
-    assert rig.m.log.reasons("stop")[-1].startswith("recovery failed: timeout: returning")
+    assert rig.m.log.reasons("stop")[-1].startswith(
+        "recovery failed: timeout: returning (joints) did not finish")
+    assert rig.m.cycles == 0
 
 
 def test_stop_event_log_and_listeners(rec):
@@ -392,7 +405,7 @@ def test_fit_motion_matches_a_least_squares_reference():
 def test_running_window_sums_stay_exact_over_a_long_track():
     """The stillness window's running sums (updated as frames come and go, rebuilt now and
     then) equal sums taken afresh, after minutes of a tag drifting far from where it began."""
-    from armsm.stillness import Window, _sums
+    from armsm.stillness import Window
 
     rng = np.random.default_rng(4)
     w = Window()
@@ -404,7 +417,7 @@ def test_running_window_sums_stay_exact_over_a_long_track():
         w.add(t, (15.0 * t + rng.normal(0, 0.1), 240.0 - 3.0 * t, 40.0 + rng.normal(0, 0.3)))
         w.drop_before(t - 0.3 - 1e-6)
         if k % 997 == 0 or k > 19990:
-            fresh = _sums(w, 0, len(w), *w.ref)
+            fresh = w.tail(len(w))  # the sums taken afresh over the whole window
             assert len(w) == w.sums[0] and np.allclose(w.sums, fresh, rtol=1e-9, atol=1e-9)
     assert w[0][0] >= t - 0.3 - 1e-6 and len(w) >= 5
 
@@ -412,31 +425,35 @@ def test_running_window_sums_stay_exact_over_a_long_track():
 def test_jacobian_is_reused_only_near_where_it_was_taken():
     """The image Jacobian's camera poses are reused while every joint stays within
     ``jacobian_reuse_deg`` of where they were taken: then it is within 3 % (norm) of a fresh one;
-    beyond, it is taken afresh (equal to ``armsm.servo.image_jacobian``)."""
+    beyond, it is taken afresh (equal to ``armsm.servo.image_jacobian``); with 0, always."""
     from armsm.servo import image_jacobian
 
     cfg = sim_config()
-    arm = FakeDofbot(clock=ManualClock(), start=SIM_FOLLOW)
-    m = TrackAndGrasp(arm, cfg)
-    p = locate(cfg, m.kin, SIM_FOLLOW, (330.0, 250.0), 160.0).arm_mm
+    cam = WristCamera(DofbotKinematics(), cfg.hand_eye_rx_deg, cfg.hand_eye_t_mm, cfg.camera)
+    jac = ImageJacobian(cam, cfg.mapping, cfg.jacobian_reuse_deg)
+    p = locate(cfg, cam.kin, SIM_FOLLOW, (330.0, 250.0), 160.0).arm_mm
+    assert cam.project(p, cam.pose(SIM_FOLLOW)) == pytest.approx((330.0, 250.0), abs=1e-9)
 
-    def jac_at(q):
-        m._q, m._pose = q, m._camera_pose(q)
-        return np.array(m._image_jacobian(p, q, m._project(p, m._pose)))
+    def jac_at(j, q):
+        pose = cam.pose(q)
+        return np.array(j.at(p, q, pose, cam.project(p, pose)))
 
     def fresh(q):
-        return np.array(image_jacobian(lambda j: m._project(p, m._camera_pose(j)), q,
-                                       cfg.mapping))
+        return np.array(image_jacobian(lambda j: cam.project(p, cam.pose(j)), q, cfg.mapping))
 
     q0 = tuple(SIM_FOLLOW)
-    assert np.allclose(jac_at(q0), fresh(q0), rtol=1e-12)
+    assert jac.taken_at is None
+    assert np.allclose(jac_at(jac, q0), fresh(q0), rtol=1e-12) and jac.taken_at == q0
     near = (q0[0] + 0.4, q0[1] - 0.4, q0[2] + 0.3, q0[3] - 0.2, *q0[4:])
-    j_near = jac_at(near)
-    assert m._jac_poses[0] == q0  # reused
+    j_near = jac_at(jac, near)
+    assert jac.taken_at == q0  # reused
     assert not np.allclose(j_near, fresh(near), rtol=1e-9)
     assert np.linalg.norm(j_near - fresh(near)) < 0.03 * np.linalg.norm(fresh(near))
     far = (q0[0] + 0.6, *q0[1:])
-    assert np.allclose(jac_at(far), fresh(far), rtol=1e-12) and m._jac_poses[0] == far
+    assert np.allclose(jac_at(jac, far), fresh(far), rtol=1e-12) and jac.taken_at == far
+    every = ImageJacobian(cam, cfg.mapping, 0.0)
+    jac_at(every, q0)
+    assert np.allclose(jac_at(every, near), fresh(near), rtol=1e-12) and every.taken_at == near
 
 
 def test_a_depth_step_at_rest_is_still_but_motion_along_the_view_is_not():
@@ -465,33 +482,92 @@ def test_a_depth_step_at_rest_is_still_but_motion_along_the_view_is_not():
 
 
 def test_joints_are_interpolated_to_the_frame_time():
-    """The machine logs its joint read-backs and poses the camera for a frame at the joints
-    interpolated to the frame's timestamp (the fake's servos move linearly, so that is exact);
-    a frame older than the log, or not older than the read-back, uses the read-back."""
+    """The joint read-backs are logged with their clock time and the joints for a frame are
+    interpolated to its timestamp (the fake's servos move linearly, so that is exact, and so is
+    the camera pose there); a frame older than the log, or not older than the newest
+    read-back, has none (the machine then takes the newest read-back); ``keep_s`` 0 logs
+    nothing."""
     target = (100.0, 80.0, *SIM_FOLLOW[2:])  # 10 deg at 90 deg/s: 0.111 s, linear
 
-    def arm_at(t):
+    def joints_at(t):
         clock = ManualClock()
         arm = FakeDofbot(clock=clock, start=SIM_FOLLOW, speed_dps=90.0)
         arm.move_joints(target)
         clock.advance(t)
-        return arm, clock
+        return arm.joints()
 
-    arm, clock = arm_at(0.0)
-    m = TrackAndGrasp(arm, sim_config(), clock=clock)
-    for _ in range(3):
-        m._read_joints(clock.now())
-        clock.advance(1 / FPS)
-    t_frame = clock.now() - 0.05  # exposed 50 ms before this read-back, between two others
-    m._read_joints(t_frame)
-    assert np.allclose(m._pose_f[1], m._camera_pose(arm_at(t_frame)[0].joints())[1], atol=1e-9)
-    assert not np.allclose(m._pose_f[1], m._pose[1], atol=0.5)  # the arm moved meanwhile
-    m._read_joints(clock.now() - 5.0)  # older than the log (or a camera on another clock)
-    assert m._pose_f == m._pose
-    m._read_joints(clock.now() + 1.0)
-    assert m._pose_f == m._pose
-    off = TrackAndGrasp(arm, sim_config(joint_history_s=0.0), clock=clock)
-    off._read_joints(clock.now())
-    clock.advance(1 / FPS)
-    off._read_joints(clock.now() - 0.02)
-    assert off._pose_f == off._pose
+    history = JointHistory(sim_config().joint_history_s)
+    t = 0.0
+    for _ in range(4):
+        history.add(t, joints_at(t))
+        t += 1 / FPS
+    newest = t - 1 / FPS
+    history.add(newest, joints_at(newest))  # read again at the same instant: replaced
+    assert len(history) == 4
+    t_frame = newest - 0.05  # exposed 50 ms before the newest read-back, between two others
+    q = history.at(t_frame)
+    assert q == pytest.approx(joints_at(t_frame), abs=1e-9)
+    assert q[0] < history.entries[-1][1][0] - 1.0  # the arm moved on meanwhile
+    cfg = sim_config()
+    cam = WristCamera(DofbotKinematics(), cfg.hand_eye_rx_deg, cfg.hand_eye_t_mm, cfg.camera)
+    assert cam.pose(q)[1] == pytest.approx(cam.pose(joints_at(t_frame))[1], abs=1e-9)
+    assert history.at(-5.0) is None  # older than the log (or a camera on another clock)
+    assert history.at(newest) is None and history.at(newest + 1.0) is None  # not older
+    history.add(newest + 1.0, joints_at(1.0))  # read-backs older than keep_s are dropped
+    assert len(history) == 1 and history.at(newest + 0.5) is None
+    off = JointHistory(0.0)
+    off.add(0.0, SIM_FOLLOW)
+    off.add(1 / FPS, SIM_FOLLOW)
+    assert len(off) == 0 and off.at(0.02) is None
+
+
+def test_grasp_validation_refuses_with_reasons_and_caps_servo_4():
+    """``validate_grasp``: no depth, outside the distance gate, and out of reach are refusals
+    naming what failed; a valid grasp takes the fitted point, servo 4 capped, the wrist from
+    the corners (``wrist="seed"``) or ``servo5`` (``"fixed"``)."""
+    from types import SimpleNamespace
+
+    from hal.errors import UnreachableError
+
+    cfg = sim_config()
+    here = locate(cfg, DofbotKinematics(), SIM_FOLLOW, (320.0, 240.0), 150.0)
+    depth = SimpleNamespace(valid=True, n_valid=40, mm=150.0)
+    corners = ([(330.0, 250.0)] * 4, (320.0, 240.0))  # corner 0 at 45 deg: wrist 90
+    asked = []
+
+    def ik(x, y, z, pitch):
+        asked.append((x, y, z, pitch))
+        return (90.0, 60.0, 30.0, 120.0, 90.0)
+
+    g = validate_grasp(cfg, depth, here, None, corners, ik)
+    assert isinstance(g, Grasp) and g.target.arm_mm == pytest.approx(here.arm_mm)
+    assert g.servos == (90.0, 60.0, 30.0, cfg.servo4_cap, g.wrist, cfg.gripper_open)
+    assert g.wrist == pytest.approx(90.0) and asked == [(*g.target.target_mm, 0.0)]
+    fitted = SimpleNamespace(point=(here.arm_mm[0] + 2.0, *here.arm_mm[1:]))
+    g = validate_grasp(cfg, depth, here, fitted, corners, ik)
+    assert g.target.arm_mm[0] == pytest.approx(here.arm_mm[0] + 2.0)  # the fitted point
+    fixed = dataclasses.replace(cfg, wrist="fixed", servo5=70.0)
+    assert validate_grasp(fixed, depth, here, None, corners, ik).wrist == 70.0
+    no = validate_grasp(cfg, SimpleNamespace(valid=False, n_valid=3), None, None, None, ik)
+    assert isinstance(no, Refusal) and no.what == "no-depth" and "(3 valid pixels)" in no.reason
+    assert validate_grasp(cfg, None, None, None, None, ik).reason.endswith("(0 valid pixels)")
+    near = dataclasses.replace(cfg, distance_mm=(here.distance_mm + 1.0, 400.0))
+    r = validate_grasp(near, depth, here, None, corners, ik)
+    assert r.what == "too-far-or-too-close" and r.target is not None
+
+    def unreachable(*target):
+        raise UnreachableError("servo 2 below its range", limit="servo 2")
+
+    r = validate_grasp(cfg, depth, here, None, corners, unreachable)
+    assert r.what == "unreachable" and r.reason.startswith("unreachable: servo 2")
+
+
+def test_track_config_errors_are_configuration_errors():
+    """A configuration that cannot work is a ``ConfigError`` (a ``ValueError``, so the command
+    line prints one line) naming the field."""
+    for bad, name in (({"servo": "magic"}, "servo"), ({"wrist": "left"}, "wrist"),
+                      ({"distance_mm": (300.0, 180.0)}, "distance_mm"),
+                      ({"settle_s": 0.0}, "settle_s")):
+        with pytest.raises(ConfigError, match=name):
+            sim_config(**bad)
+    assert issubclass(ConfigError, ValueError)
