@@ -30,23 +30,22 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from armsm.bus import Message, open_bus  # noqa: E402
 from armsm.bus.link import DetectionFeed, MachineLink, detections_body  # noqa: E402
 from armsm.pick import PickAndPlace  # noqa: E402
-from cli.pick import BUNDLED_SCENE, _auto_table  # noqa: E402
+from armsm.run import run  # noqa: E402
+from armsm.sim import BUNDLED_SCENE, calibrate_world  # noqa: E402
 from hal.simworld import world_from_file  # noqa: E402
 
 
 def paused_arm(uri: str):
     """(world, machine, link, command times) with the machine paused mid-plan."""
     world = world_from_file(BUNDLED_SCENE)
-    m = PickAndPlace(world.arm, _auto_table(world, world.camera.read()), clock=world.clock)
+    m = PickAndPlace(world.arm, calibrate_world(world), clock=world.clock)
     link = MachineLink(m, open_bus(uri, role="arm"))
     m.semaphore("green")
-    while not m.is_in("executing"):
-        m.step(world.camera.read())
+    run(m, world.camera, until=lambda mm: mm.is_in("executing"))
     moves = [s for s in m.plan.steps if s.kind == "move"]
     m.plan.steps[m.index + 1:] = moves * 400
     m.semaphore("red")
-    while m.state != "paused":
-        m.step(world.camera.read())
+    settle(world, m)
     sent: list[float] = []
     move_to = world.arm.move_to
 
@@ -60,8 +59,7 @@ def paused_arm(uri: str):
 
 def settle(world, m) -> None:
     """Step until the machine is paused again (the motion finishes on the virtual clock)."""
-    while m.state != "paused":
-        m.step(world.camera.read())
+    run(m, world.camera, until=lambda mm: mm.state == "paused")
 
 
 def arm_side(uri: str) -> None:
@@ -129,10 +127,10 @@ def latency_inproc(cycles: int) -> list[float]:
 
 def detection_body() -> dict:
     from armsm.pick import PickMachineConfig
-    from cli.pick import _auto_table
+    from armsm.sim import calibrate_world
 
     world = world_from_file(BUNDLED_SCENE)
-    p = PickMachineConfig().perception(_auto_table(world, world.camera.read()))
+    p = PickMachineConfig().perception(calibrate_world(world))
     for _ in range(3):
         obs = p.observe(world.camera.read())
     return detections_body(p.last_result, obs)

@@ -27,7 +27,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import numpy as np  # noqa: E402
 
 from armsm.pick import PickAndPlace  # noqa: E402
-from cli.pick import BUNDLED_SCENE, _auto_table  # noqa: E402
+from armsm.run import run as run_loop  # noqa: E402
+from armsm.sim import BUNDLED_SCENE, calibrate_world  # noqa: E402
 from hal.simworld import world_from_file  # noqa: E402
 from vision.render import Brick  # noqa: E402
 
@@ -51,7 +52,7 @@ def random_world(seed: int):
 
 
 def run(world, timer: dict | None = None):
-    table = _auto_table(world, world.camera.read())
+    table = calibrate_world(world)
     m = PickAndPlace(world.arm, table, clock=world.clock)
     durations: dict[str, list[float]] = {"move": [], "grip": [], "release": []}
     entered = {}
@@ -64,20 +65,21 @@ def run(world, timer: dict | None = None):
 
     m.on_transition(on_transition)
     m.semaphore("green")
-    first = None
-    while m.steps < 20000:
-        frame = world.camera.read()
-        if timer is not None and m.state == "perceiving":
-            _ = frame.image  # render outside the timed step: time the vision, not the renderer
-        t0 = time.perf_counter()
-        m.step(frame)
-        dt = time.perf_counter() - t0
-        if timer is not None:
-            timer.setdefault(m.state.split("_")[0], []).append(dt)
-        if m.is_in("executing") and first is None:
-            first = world.clock.now()
-        if m.steps > 5 and m.state in ("waiting", "stopped"):
-            break
+    if timer is None:  # the library's run loop: one cycle
+        run_loop(m, world.camera, until="cycle", max_time=20000 / world.fps)
+    else:  # a loop of its own, to time each step alone
+        while m.steps < 20000:
+            frame = world.camera.read()
+            if m.state == "perceiving":
+                _ = frame.image  # render outside the timed step: time the vision only
+            t0 = time.perf_counter()
+            m.step(frame)
+            timer.setdefault(m.state.split("_")[0], []).append(time.perf_counter() - t0)
+            if m.cycles:
+                break
+    moving = [e.t for e in m.log.events if e.kind == "transition"
+              and e.dst.startswith("executing")]
+    first = moving[0] if moving else None
     tags = {t.id: t for t in world.scene.tags}
     errors = [math.hypot(b.x_mm - tags[DROP[b.color]].x_mm, b.y_mm - tags[DROP[b.color]].y_mm)
               for b in world.scene.bricks]

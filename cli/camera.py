@@ -5,7 +5,6 @@ frame go with them (``located``), which is what ``armsm pick --perception bus`` 
 from __future__ import annotations
 
 import json
-import time
 
 import click
 
@@ -33,40 +32,25 @@ def camera(uri: str, camera_uri: str, table_path: str | None, config_path: str |
     """Publish what the camera sees on the bus, announced as role "camera"."""
     import hal
     from armsm.bus import open_bus
-    from armsm.bus.link import publish_detections
+    from armsm.bus.camera import CameraNode
     from armsm.config import load_pick_config
     from armsm.pick import PickMachineConfig
+    from armsm.run import run
     from calib.table import load_table
-    from vision.pipeline import VisionStep
+    from cli.main import exit_for
 
     config = load_pick_config(config_path) if config_path else PickMachineConfig()
     table = load_table(table_path) if table_path else None
     cam = hal.open_camera(camera_uri)
-    perception = vision = None
-    if table is not None:
-        perception = config.perception(table)
-    else:
-        vision = VisionStep(config.vision)
-    frames, start = 0, time.monotonic()
     try:
         with open_bus(uri, role="camera") as b:
-            b.announce()
+            node = CameraNode(b, config, table)
             click.echo(f"camera: publishing {camera_uri} on {uri}", err=True)
-            while (count == 0 or frames < count) and (
-                    max_time == 0 or time.monotonic() - start < max_time):
-                frame = cam.read()
-                if frame is None:
-                    break
-                if perception is not None:
-                    obs = perception.observe(frame)
-                    publish_detections(b, perception.last_result, obs)
-                else:
-                    publish_detections(b, vision.step(frame.image, frame.timestamp))
-                frames += 1
-                time.sleep(max(0.0, start + frames / fps - time.monotonic()))
-    except KeyboardInterrupt:
-        pass
+            result = run(node, cam, until=(lambda n: n.frames >= count) if count else None,
+                         max_time=max_time or None, rate=fps, stop_when_no_frame=True)
     finally:
         cam.close()
-    click.echo(json.dumps({"frames": frames, "located": table is not None,
-                           "time_s": round(time.monotonic() - start, 2)}))
+    click.echo(json.dumps(result.as_dict()))
+    code = exit_for(result, "camera")
+    if code:
+        raise click.exceptions.Exit(code)

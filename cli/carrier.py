@@ -26,7 +26,7 @@ def carrier(uri: str, scene_path: str | None, no_deliver: bool, wait_arm: float,
     """Deliver bricks, turn the semaphore green, wait for the arm, turn it red and leave."""
     from armsm.bus import open_bus
     from armsm.carrier import Carrier, cargo_from_scene, describe
-    from cli.pick import BUNDLED_SCENE
+    from armsm.sim import BUNDLED_SCENE
 
     if no_deliver and scene_path is not None:
         raise click.UsageError("--no-deliver sends no cargo: drop --scene")

@@ -10,8 +10,13 @@ code meaning
 2    usage error (click)
 3    target unreachable: nothing was sent to the arm
 4    device not answering / link failure
-5    arm alarm active / motion failed
+5    arm alarm active / motion failed / a run that faulted or ended stopped
+6    a run that gave up: ``--max-time`` (or the end of the camera) with the work not done
+130  interrupted (Ctrl-C): the arm was halted
 ==== =====================================================
+
+Runs (``pick``, ``track``, ``camera``) exit through ``exit_for(result)``, which also says on
+stderr, in one line, why a run that did not do its work ended.
 """
 
 from __future__ import annotations
@@ -29,6 +34,25 @@ from hal.errors import (
 )
 
 EXIT_ERROR, EXIT_USAGE, EXIT_UNREACHABLE, EXIT_NO_ANSWER, EXIT_ALARM = 1, 2, 3, 4, 5
+EXIT_GAVE_UP, EXIT_INTERRUPTED = 6, 130
+
+
+def exit_for(result, what: str) -> int:
+    """The exit code of a run (``armsm.run.RunResult``); for a run that did not do its work,
+    one line on stderr saying why (``what`` names the run, e.g. ``pick``)."""
+    if result.ok:
+        return 0
+    if result.reason == "interrupted":
+        code, why = EXIT_INTERRUPTED, "interrupted: the arm was halted"
+    elif result.faults or result.state == "stopped":
+        code = EXIT_ALARM
+        why = f"ended in {result.state}" + (f": {result.faults[-1]}" if result.faults else "")
+    else:
+        code = EXIT_GAVE_UP
+        why = (f"gave up ({result.reason}) after {result.time_s:.1f} s on the "
+               f"{result.clock} clock, in {result.state}")
+    click.echo(f"armsm: {what}: {why}", err=True)
+    return code
 
 
 def exit_code_for(exc: BaseException) -> int:

@@ -12,31 +12,10 @@ simulated seconds per wall second)."""
 from __future__ import annotations
 
 import json
-import time
-from pathlib import Path
 
 import click
 
-from cli.status import StatusLine
-
-BUNDLED_SCENE = Path(__file__).resolve().parents[1] / "armsm" / "scenes" / "table.yaml"
-
-
-def _auto_table(world, frame):
-    """Calibrate the simulator's table from its first frame: the scene's tags are the layout
-    and the simulated camera's intrinsics are known (a user would run ``calibrate table``)."""
-    import numpy as np
-
-    from calib.files import CameraModel
-    from calib.table import Layout, LayoutTag, calibrate_table
-    from vision.detect import DetectorConfig, TagDetector
-
-    scene, cm = world.scene, world.camera_model
-    layout = Layout({t.id: LayoutTag(t.id, t.x_mm, t.y_mm, t.yaw_deg, t.size_mm)
-                     for t in scene.tags}, table_z_mm=scene.table_z_mm)
-    dets = TagDetector(DetectorConfig(quad_decimate=1.0)).detect(frame.image)
-    camera = CameraModel(cm.K, np.asarray(cm.dist, float), cm.width, cm.height)
-    return calibrate_table(dets, layout, frame.size, camera=camera)
+from cli.status import RunReporter
 
 
 def _annotate(frame, machine):
@@ -93,137 +72,120 @@ def pick(hal_uri: str | None, camera_uri: str | None, table_path: str | None,
          require: tuple[str, ...], speed: float, empty_table: bool, perception: str,
          fps: float) -> None:
     """Carry each brick to the drop-off tag of its colour once the semaphore is green."""
-    import cv2
-
-    import hal
     from armsm.config import load_pick_config
     from armsm.core import EventLog
     from armsm.pick import PickAndPlace
+    from armsm.run import is_virtual, run
+    from armsm.sim import bricks_on_their_tags
     from calib.table import load_table
-    from hal.clock import ManualClock
-    from hal.simworld import world_from_file
+    from cli.main import exit_for
 
-    from_bus = perception == "bus"
-    if from_bus:
-        if bus_uri is None:
-            raise click.UsageError("--perception bus needs --bus")
-        if hal_uri is None or camera_uri is not None or table_path is not None:
-            raise click.UsageError("--perception bus takes --hal only: the camera process "
-                                   "has the camera and its table calibration")
-        if frames_dir is not None:
-            raise click.UsageError("--save-frames needs this process's camera: with "
-                                   "--perception bus there are no frames here")
+    if perception == "bus":
+        _check_bus_perception(bus_uri, hal_uri, camera_uri, table_path, frames_dir)
         require = tuple(sorted({*require, "camera"}))
     elif (hal_uri is None) != (camera_uri is None):
         raise click.UsageError("give both --hal and --camera, or neither (simulator)")
+    elif hal_uri is not None and table_path is None:
+        raise click.UsageError("--table is required with a real arm and camera")
     config = load_pick_config(config_path) if config_path else None
-    world = camera = None
-    if hal_uri is None:
-        world = world_from_file(scene_path or BUNDLED_SCENE)
-        if empty_table:
-            from dataclasses import replace
-
-            world.scene = replace(world.scene, bricks=[])
-        arm, camera = world.arm, world.camera
-    elif from_bus:
-        arm = hal.open_arm(hal_uri)
-    else:
-        if table_path is None:
-            raise click.UsageError("--table is required with a real arm and camera")
-        arm, camera = hal.open_arm(hal_uri), hal.open_camera(camera_uri)
-    # a virtual clock that no simulated camera moves: one frame period per loop
-    tick = 1.0 / fps if isinstance(arm.clock, ManualClock) and world is None else 0.0
-    out = Path(frames_dir) if frames_dir else None
-    if out is not None:
-        out.mkdir(parents=True, exist_ok=True)
-    sink = open(log_path, "w") if log_path else None  # noqa: SIM115 - closed below
-    bus = link = feed = None
+    table = load_table(table_path) if table_path else None
+    rig = _Rig(hal_uri, camera_uri, scene_path, empty_table)
     try:
-        first = None
-        if camera is not None:
-            first = camera.read()
-            if first is None:
-                raise hal.HalError("the camera gave no frame")
-        if table_path:
-            table = load_table(table_path)
-        else:
-            table = _auto_table(world, first) if world is not None else None
-        machine = PickAndPlace(arm, table, config, clock=arm.clock, log=EventLog(sink))
+        if rig.world is not None and table is None:
+            from armsm.sim import calibrate_world
 
-        line = StatusLine()
-
-        def status(ev):
-            line.say(f"{ev.t:8.2f} s  {ev.src} -> {ev.dst}  ({ev.trigger}"
-                     f"{': ' + ev.reason if ev.reason else ''})")
-
-        machine.on_transition(status)
-        machine.on_decision(lambda ev: ev.trigger in ("skip", "presence-lost", "presence-back")
-                            and line.say(f"{ev.t:8.2f} s  {ev.trigger}: {ev.reason}"))
-        if bus_uri is not None:
-            from armsm.bus import open_bus
-            from armsm.bus.link import DetectionFeed, MachineLink, SimDock
-
-            bus = open_bus(bus_uri, role="arm")
-            link = MachineLink(machine, bus, require=require)
-            if world is not None:
-                SimDock(world, link)
-            if from_bus:
-                feed = DetectionFeed(bus, link)
+            table = calibrate_world(rig.world)
+        rig.sink = open(log_path, "w") if log_path else None  # noqa: SIM115 - rig closes it
+        machine = PickAndPlace(rig.arm, table, config, clock=rig.arm.clock,
+                               log=EventLog(rig.sink))
+        report = RunReporter(machine, _status_text, frames_dir=frames_dir, annotate=_annotate,
+                             also=("perceiving",), decisions=lambda ev: ev.trigger in (
+                                 "skip", "presence-lost", "presence-back"))
+        link, feed = rig.join(machine, bus_uri, require, perception == "bus")
         if go:
             machine.semaphore("green")
-        elif bus is not None:
+        elif link is not None:
             click.echo(f"waiting for the semaphore on {bus_uri}", err=True)
-        elif world is not None:
+        elif rig.world is not None:
             click.echo("waiting for the semaphore (use --go to start)", err=True)
-        start, frame, saved, cycle = arm.clock.now(), first, 0, False
-        wall0 = time.monotonic()
-        while arm.clock.now() - start < max_time:
-            if link is not None and (world is not None or tick):
-                due = wall0 + (arm.clock.now() - start) / speed  # virtual time, paced
-                link.pump(max(0.0, due - time.monotonic()))
-                while time.monotonic() < due:
-                    link.pump(due - time.monotonic())
-            elif link is not None:  # real time: wait for an observation, or drain
-                link.pump(1.0 / fps if from_bus else 0.0)
-            before = machine.state
-            for item in (feed.take() or [None]) if feed is not None else [frame]:
-                machine.step(item)
-            if link is not None:
-                link.flush()  # what the step reported, after its arm commands
-            if line.live:  # nothing to build for a pipe or a log file
-                line.show(_status_text(machine, arm.clock.now() - start))
-            if out is not None and frame is not None and (
-                    machine.state != before or machine.state == "perceiving"):
-                cv2.imwrite(str(out / f"{saved:05d}.png"), _annotate(frame, machine))
-                saved += 1
-            cycle = cycle or machine.state not in ("waiting",)
-            if machine.state == "stopped" or (cycle and machine.state == "waiting"):
-                break
-            if tick:
-                arm.clock.advance(tick)
-            frame = camera.read() if camera is not None else None
-        if line.live:
-            line.show(_status_text(machine, arm.clock.now() - start), force=True)
-        line.close()
-        summary = machine.summary()
-        summary["time_s"] = round(arm.clock.now() - start, 2)
+        paced = link is not None and is_virtual(rig.arm.clock)
+        result = run(machine, rig.camera, feed=feed, link=link, until="cycle",
+                     max_time=max_time, fps=fps, speed=speed if paced else None,
+                     on_step=report.on_step)
+        report.close(machine)
+        summary = result.as_dict()
         if link is not None:
             link.publish_state()
             link.flush()
             summary["pause_reason"] = link.pause_reason
-        if world is not None:
-            summary["bricks_on_their_tags"] = _scored(world, machine)
+        if rig.world is not None:
+            summary["bricks_on_their_tags"] = bricks_on_their_tags(rig.world,
+                                                                   machine.pick.drop_tags)
         click.echo(json.dumps(summary))
-        if machine.state == "stopped":
-            raise click.exceptions.Exit(5)
+        if result.nothing_to_do:
+            click.echo("armsm: nothing to do: no brick can be moved"
+                       + (f" ({len(result.skipped)} skipped)" if result.skipped else ""),
+                       err=True)
+        code = exit_for(result, "pick")
+        if code:
+            raise click.exceptions.Exit(code)
     finally:
-        if bus is not None:
-            bus.close()
-        if sink is not None:
-            sink.close()
-        if camera is not None:
-            camera.close()
-        arm.close()
+        rig.close()
+
+
+def _check_bus_perception(bus_uri, hal_uri, camera_uri, table_path, frames_dir) -> None:
+    if bus_uri is None:
+        raise click.UsageError("--perception bus needs --bus")
+    if hal_uri is None or camera_uri is not None or table_path is not None:
+        raise click.UsageError("--perception bus takes --hal only: the camera process "
+                               "has the camera and its table calibration")
+    if frames_dir is not None:
+        raise click.UsageError("--save-frames needs this process's camera: with "
+                               "--perception bus there are no frames here")
+
+
+class _Rig:
+    """The arm, camera (simulator or URIs), log file and bus of one ``armsm pick``; ``close``
+    releases what was opened."""
+
+    def __init__(self, hal_uri, camera_uri, scene_path, empty_table) -> None:
+        import hal
+
+        self.world = self.camera = self.sink = self.bus = None
+        if hal_uri is None:
+            from armsm.sim import BUNDLED_SCENE
+            from hal.simworld import world_from_file
+
+            self.world = world_from_file(scene_path or BUNDLED_SCENE)
+            if empty_table:
+                self.world.scene.bricks[:] = []
+            self.arm, self.camera = self.world.arm, self.world.camera
+            return
+        self.arm = hal.open_arm(hal_uri)
+        if camera_uri is not None:
+            try:
+                self.camera = hal.open_camera(camera_uri)
+            except BaseException:
+                self.arm.close()
+                raise
+
+    def join(self, machine, bus_uri, require, from_bus):
+        """(link, feed) of the machine on ``bus_uri`` (None, None without a bus)."""
+        if bus_uri is None:
+            return None, None
+        from armsm.bus import open_bus
+        from armsm.bus.link import DetectionFeed, MachineLink, SimDock
+
+        self.bus = open_bus(bus_uri, role="arm")
+        link = MachineLink(machine, self.bus, require=require)
+        if self.world is not None:
+            SimDock(self.world, link)
+        return link, DetectionFeed(self.bus, link) if from_bus else None
+
+    def close(self) -> None:
+        for part in (self.bus, self.sink, self.camera, self.arm):
+            if part is not None:
+                part.close()
 
 
 def _status_text(machine, t: float) -> str:
@@ -233,16 +195,3 @@ def _status_text(machine, t: float) -> str:
     skipped = len(plan.skipped) if plan else 0
     return (f"{t:8.2f} s  {machine.state}{steps}  placed {len(machine.placed)}"
             f"  skipped {skipped}")
-
-
-def _scored(world, machine) -> int:
-    """Bricks whose centre ended within 3 mm of their colour's drop tag (simulator truth)."""
-    import math
-
-    tags = {t.id: t for t in world.scene.tags}
-    n = 0
-    for b in world.scene.bricks:
-        tag = tags.get(machine.pick.drop_tags.get(b.color, -1))
-        if tag is not None and math.hypot(b.x_mm - tag.x_mm, b.y_mm - tag.y_mm) <= 3.0:
-            n += 1
-    return n

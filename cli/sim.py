@@ -56,3 +56,21 @@ def dobot(udp_port: int | None, tcp_port: int | None, use_pty: bool, loss: float
     finally:
         for srv in servers:
             srv.close()
+
+
+@sim.command("table")
+@click.option("--scene", "scene_path", default=None, metavar="FILE",
+              help="Scene file (default: the bundled seed table, armsm/scenes/table.yaml).")
+@click.option("-o", "--output", "out", required=True, type=click.Path(dir_okay=False),
+              help="Table calibration file to write (atomically).")
+def table(scene_path: str | None, out: str) -> None:
+    """Calibrate the simulator's table as `armsm calibrate table` would (the scene's tags are
+    the layout, the simulated camera's intrinsics are known) and write the calibration."""
+    from armsm.sim import BUNDLED_SCENE, calibrate_world
+    from calib.table import save_table
+    from hal.simworld import world_from_file
+
+    cal = calibrate_world(world_from_file(scene_path or BUNDLED_SCENE))
+    save_table(out, cal)
+    click.echo(f"wrote {out} ({cal.method}, residual max {cal.max_residual_mm:.2f} mm)",
+               err=True)

@@ -48,3 +48,49 @@ class StatusLine:
     def _draw(self) -> None:
         self.stream.write("\r\x1b[K" + self._text)
         self.stream.flush()
+
+
+class RunReporter:
+    """What ``armsm pick`` and ``armsm track`` show while a machine runs: every transition, and
+    the decisions ``decisions`` accepts (default: all), as event lines on stderr; on a terminal
+    the live ``status(machine, t)`` line below them (``t``: seconds on the machine's clock since
+    the start); with ``frames_dir``, the frames of every step that changed the state (and of
+    every step in the states ``also``) written there as PNG, drawn by ``annotate(frame,
+    machine)``. ``on_step`` is the run loop's hook (``armsm.run.run``)."""
+
+    def __init__(self, machine, status, *, decisions=None, frames_dir: str | None = None,
+                 annotate=None, also: tuple[str, ...] = ()) -> None:
+        self.line = StatusLine()
+        self.status, self.annotate, self.also = status, annotate, also
+        self.start = machine.clock.now()
+        self.before = machine.state
+        self.saved = 0
+        self.out = None
+        if frames_dir is not None:
+            from pathlib import Path
+
+            self.out = Path(frames_dir)
+            self.out.mkdir(parents=True, exist_ok=True)
+        machine.on_transition(lambda ev: self.line.say(
+            f"{ev.t:8.2f} s  {ev.src} -> {ev.dst}  ({ev.trigger}"
+            f"{': ' + ev.reason if ev.reason else ''})"))
+        machine.on_decision(lambda ev: (decisions is None or decisions(ev)) and self.line.say(
+            f"{ev.t:8.2f} s  decided {ev.trigger}: {ev.reason}"))
+
+    def on_step(self, machine, frame) -> None:
+        if self.line.live:  # nothing to build for a pipe or a log file
+            self.line.show(self.status(machine, machine.clock.now() - self.start))
+        if self.out is not None and frame is not None and (
+                machine.state != self.before or machine.state in self.also):
+            import cv2
+
+            img = self.annotate(frame, machine)
+            cv2.imwrite(str(self.out / f"{self.saved:05d}.png"), img)
+            self.saved += 1
+        self.before = machine.state
+
+    def close(self, machine) -> None:
+        """The final status line, on its own line."""
+        if self.line.live:
+            self.line.show(self.status(machine, machine.clock.now() - self.start), force=True)
+        self.line.close()

@@ -5,45 +5,17 @@ return — by default on the track-and-grasp simulator (``hal.simtrack``, no har
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import click
 
-from cli.status import StatusLine
+from armsm.config import load_track_config
+from cli.status import RunReporter
 
 
-def load_track_config(path: str | None, simulator: bool):
-    """The machine configuration: the seed's preset (the simulator's variant without hardware),
-    then the top-level ``TrackConfig`` fields of a YAML file (numbers, lists, strings)."""
-    import dataclasses
+def _annotate(frame, machine):
+    from vision.overlay import draw_text
 
-    import yaml
-
-    from armsm.track import TrackConfig, sim_config
-    from calib.files import CalibrationFileError
-
-    if path is None:
-        return sim_config() if simulator else TrackConfig.from_preset()
-    try:
-        doc = yaml.safe_load(Path(path).read_text()) or {}
-    except (OSError, yaml.YAMLError) as exc:
-        raise CalibrationFileError(f"{path}: cannot read ({exc})") from None
-    if not isinstance(doc, dict):
-        raise CalibrationFileError(f"{path}: not a YAML mapping")
-    doc = dict(doc)
-    if doc.pop("version", 1) != 1:
-        raise CalibrationFileError(f"{path}: unsupported version")
-    simple = {f.name for f in dataclasses.fields(TrackConfig)} - {
-        "pid_x", "pid_y", "mapping", "vision", "timeouts"}
-    unknown = sorted(set(doc) - simple)
-    if unknown:
-        raise CalibrationFileError(f"{path}: unknown key(s) {', '.join(unknown)} "
-                                   f"(allowed: {', '.join(sorted(simple))})")
-    kw = {k: tuple(v) if isinstance(v, list) else v for k, v in doc.items()}
-    try:
-        return sim_config(**kw) if simulator else TrackConfig.from_preset(**kw)
-    except (TypeError, ValueError) as exc:
-        raise CalibrationFileError(f"{path}: {exc}") from None
+    return draw_text(frame.image, [f"t={machine.now:7.2f} s  {machine.state}"])
 
 
 def _status_text(machine, t: float) -> str:
@@ -82,72 +54,43 @@ def track(hal_uri: str | None, camera_uri: str | None, config_path: str | None,
           log_path: str | None, frames_dir: str | None, max_time: float,
           block: tuple[float, float], fps: float) -> None:
     """Follow a tag until centred and still, grasp it, place it and return (one cycle)."""
-    import cv2
-
     import hal
     from armsm.core import EventLog
+    from armsm.run import run
     from armsm.track import TrackAndGrasp
-    from hal.clock import ManualClock
+    from cli.main import exit_for
     from hal.simtrack import Block, TrackWorld
 
     if (hal_uri is None) != (camera_uri is None):
         raise click.UsageError("give both --hal and --camera, or neither (simulator)")
-    world = None
+    config = load_track_config(config_path, hal_uri is None)
+    world = camera = None
     if hal_uri is None:
         world = TrackWorld(Block(x=block[0], y=block[1]))
         arm, camera = world.arm, world.camera
     else:
-        arm, camera = hal.open_arm(hal_uri), hal.open_camera(camera_uri)
-    # a virtual clock that no simulated camera moves: one frame period per frame
-    tick = 1.0 / fps if isinstance(arm.clock, ManualClock) and world is None else 0.0
-    config = load_track_config(config_path, world is not None)
-    out = Path(frames_dir) if frames_dir else None
-    if out is not None:
-        out.mkdir(parents=True, exist_ok=True)
-    sink = open(log_path, "w") if log_path else None  # noqa: SIM115 - closed below
+        arm = hal.open_arm(hal_uri)
+    sink = None
     try:
+        if world is None:
+            camera = hal.open_camera(camera_uri)
+        sink = open(log_path, "w") if log_path else None  # noqa: SIM115 - closed below
         machine = TrackAndGrasp(arm, config, clock=arm.clock, log=EventLog(sink))
-
-        line = StatusLine()
-
-        def status(ev):
-            line.say(f"{ev.t:8.2f} s  {ev.src} -> {ev.dst}  ({ev.trigger}"
-                     f"{': ' + ev.reason if ev.reason else ''})")
-
-        machine.on_transition(status)
-        machine.on_decision(lambda ev: line.say(
-            f"{ev.t:8.2f} s  decided {ev.trigger}: {ev.reason}"))
+        report = RunReporter(machine, _status_text, frames_dir=frames_dir, annotate=_annotate)
         machine.go()
-        start, saved = arm.clock.now(), 0
-        while arm.clock.now() - start < max_time:
-            if tick:
-                arm.clock.advance(tick)
-            frame = camera.read()
-            before = machine.state
-            machine.step(frame)
-            if line.live:  # nothing to build for a pipe or a log file
-                line.show(_status_text(machine, arm.clock.now() - start))
-            if out is not None and frame is not None and machine.state != before:
-                from vision.overlay import draw_text
-
-                img = draw_text(frame.image, [f"t={machine.now:7.2f} s  {machine.state}"])
-                cv2.imwrite(str(out / f"{saved:05d}.png"), img)
-                saved += 1
-            if machine.state in ("stopped", "idle") or (
-                    machine.placed and machine.state == "searching"):
-                break
-        if line.live:
-            line.show(_status_text(machine, arm.clock.now() - start), force=True)
-        line.close()
-        summary = machine.summary()
-        summary["time_s"] = round(arm.clock.now() - start, 2)
+        result = run(machine, camera, until="cycle", max_time=max_time, fps=fps,
+                     on_step=report.on_step)
+        report.close(machine)
+        summary = result.as_dict()
         if world is not None:
             summary["block_xy_mm"] = [round(v, 1) for v in world.block_xy()]
         click.echo(json.dumps(summary))
-        if machine.state == "stopped":
-            raise click.exceptions.Exit(5)
+        code = exit_for(result, "track")
+        if code:
+            raise click.exceptions.Exit(code)
     finally:
         if sink is not None:
             sink.close()
-        camera.close()
+        if camera is not None:
+            camera.close()
         arm.close()

@@ -15,7 +15,8 @@ from armsm.bus import BusError, Message, Presence, decode, encode, open_bus, par
 from armsm.bus.link import DetectionFeed, MachineLink, SimDock, publish_detections
 from armsm.carrier import Carrier, cargo_from_scene
 from armsm.pick import PickAndPlace
-from cli.pick import BUNDLED_SCENE, _auto_table
+from armsm.run import run
+from armsm.sim import BUNDLED_SCENE, calibrate_world
 from hal.simworld import world_from_file
 
 _n = 0
@@ -118,7 +119,7 @@ def sim_arm(uri, empty=True, require=()):
         from dataclasses import replace
 
         world.scene = replace(world.scene, bricks=[])
-    table = _auto_table(world, world.camera.read())
+    table = calibrate_world(world)
     m = PickAndPlace(world.arm, table, clock=world.clock)
     bus = open_bus(uri, role="arm")
     link = MachineLink(m, bus, require=require)
@@ -126,15 +127,18 @@ def sim_arm(uri, empty=True, require=()):
     return world, m, link
 
 
-def drive(world, m, link, until, others=(), max_frames=4000):
-    for _ in range(max_frames):
-        link.pump()
-        m.step(world.camera.read())
+def drive(world, m, link, until=None, others=(), max_time=4000 / 30):
+    """The library's run loop on the world's camera and the link, with ``others`` (agents in
+    this process: a carrier's ``step``) after every step, until ``until()``; without
+    ``until``: for ``max_time`` of the world's clock."""
+    def each(_m, _frame):
         for other in others:
             other()
-        if until():
-            return
-    raise AssertionError(f"still {m.state}")
+
+    r = run(m, world.camera, link=link, until=(lambda _m: until()) if until else None,
+            max_time=max_time, on_step=each)
+    assert r.reason == ("until" if until else "max-time"), f"still {m.state}"
+    return r
 
 
 def test_carrier_delivers_turns_green_and_leaves_after_the_arm_is_done():
@@ -167,9 +171,7 @@ def test_replayed_green_does_not_start_twice():
     raw(link.bus, "semaphore", green)
     drive(world, m, link, lambda: m.state == "waiting" and m.steps > 5)
     raw(link.bus, "semaphore", green)  # duplicated / late: dropped
-    for _ in range(20):
-        link.pump()
-        m.step(world.camera.read())
+    drive(world, m, link, max_time=20 / 30)
     assert m.state == "waiting" and m.log.reasons("green") == ["semaphore green"]
     raw(link.bus, "semaphore", encode(2, "op-1", {"color": "purple"}))
     link.pump()  # logged and ignored
@@ -191,9 +193,7 @@ def test_carrier_gone_pauses_after_the_current_motion_and_back_resumes():
     assert ev[1].src.startswith("executing") and moving.startswith("executing")
     assert link.pause_reason.startswith("carrier")
     placed_before = len(m.placed)
-    for _ in range(30):  # stays paused
-        link.pump()
-        m.step(world.camera.read())
+    drive(world, m, link, max_time=1.0)  # stays paused
     assert m.state == "paused"
     cbus2 = open_bus(uri, role="carrier")  # a carrier comes back: sees the arm paused
     car2 = Carrier(cbus2, cargo_from_scene(BUNDLED_SCENE))

@@ -12,18 +12,18 @@ from click.testing import CliRunner
 
 import hal
 from armsm.pick import PickAndPlace
-from cli.pick import BUNDLED_SCENE, _auto_table
+from armsm.run import run
+from armsm.sim import BUNDLED_SCENE, calibrate_world
 from hal.simworld import forget_worlds, world_from_file
 from vision.render import Brick
 
 
-def run_world(world, machine, max_frames=3000):
+def run_world(world, machine, max_time=100.0):
+    """Green, then one pick cycle on the world's camera (the library's run loop)."""
     machine.semaphore("green")
-    for _ in range(max_frames):
-        machine.step(world.camera.read())
-        if machine.state in ("stopped",) or (machine.steps > 5 and machine.state == "waiting"):
-            return
-    raise AssertionError(f"still {machine.state}")
+    result = run(machine, world.camera, until="cycle", max_time=max_time)
+    assert result.reason == "cycle" and result.ok, result
+    return result
 
 
 def on_tag_errors(world, drop=None):
@@ -35,7 +35,7 @@ def on_tag_errors(world, drop=None):
 
 def test_bricks_end_on_their_tags():
     world = world_from_file(BUNDLED_SCENE)
-    table = _auto_table(world, world.camera.read())
+    table = calibrate_world(world)
     m = PickAndPlace(world.arm, table, clock=world.clock)
     run_world(world, m)
     assert m.summary()["placed"] == 3
@@ -50,7 +50,7 @@ def test_two_touching_bricks_of_one_colour_are_skipped_not_gripped_between():
     world = world_from_file(BUNDLED_SCENE)
     world.scene.bricks[:] = [Brick("red", 200, 60, 20), Brick("white", 220, -40, -35),
                              Brick("black", 170, -10, 0), Brick("black", 170, 5, 0)]
-    table = _auto_table(world, world.camera.read())
+    table = calibrate_world(world)
     m = PickAndPlace(world.arm, table, clock=world.clock)
     run_world(world, m)
     s = m.summary()
@@ -108,7 +108,7 @@ def test_sim_uris_share_one_world():
 def test_unreachable_brick_is_skipped_in_the_loop():
     world = world_from_file(BUNDLED_SCENE)
     world.scene.bricks.append(Brick("red", 330, 150, 0))  # far out, beyond reach at the table
-    table = _auto_table(world, world.camera.read())
+    table = calibrate_world(world)
     m = PickAndPlace(world.arm, table, clock=world.clock)
     run_world(world, m)
     s = m.summary()
@@ -135,8 +135,8 @@ def test_cli_pick_waits_without_go_and_refuses_half_a_rig():
     from cli.main import cli
 
     r = CliRunner().invoke(cli, ["pick", "--max-time", "1"])
-    assert r.exit_code == 0 and json.loads(r.stdout)["state"] == "waiting"
-    assert "use --go" in r.stderr
+    assert r.exit_code == 6 and json.loads(r.stdout)["state"] == "waiting"
+    assert "use --go" in r.stderr and "gave up" in r.stderr
     r = CliRunner().invoke(cli, ["pick", "--hal", "fake://"])
     assert r.exit_code == 2 and "both --hal and --camera" in r.output
 

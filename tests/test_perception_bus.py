@@ -19,8 +19,9 @@ from armsm.bus.link import DetectionFeed, MachineLink, publish_detections
 from armsm.carrier import Carrier, cargo_from_scene
 from armsm.perceive import Observation, ObservationError
 from armsm.pick import PickAndPlace, PickMachineConfig
+from armsm.run import run
+from armsm.sim import BUNDLED_SCENE
 from calib.table import save_table
-from cli.pick import BUNDLED_SCENE
 from hal.clock import ManualClock
 from tests.conftest import recorded_table_calibration
 
@@ -49,16 +50,6 @@ def table_file(table, tmp_path_factory):
 
 def commands(arm):
     return [(c.name, *c.args) for c in arm.commands if c.name not in ("pose", "alarms", "info")]
-
-
-def run(m, clock, frames, until, max_s=120.0):
-    end = clock.now() + max_s
-    while clock.now() < end:
-        clock.advance(1 / FPS)
-        m.step(frames())
-        if until(m):
-            return
-    raise AssertionError(f"still {m.state}")
 
 
 def camera_perception(table):
@@ -111,7 +102,7 @@ def test_observations_over_the_bus_give_the_same_commands_as_the_camera(table):
     cam_a = hal.open_camera(f"recorded://{TABLE}?loop=1")
     a = PickAndPlace(arm_a, table, clock=clock_a)
     a.semaphore("green")
-    run(a, clock_a, cam_a.read, lambda m: m.state == "waiting")
+    assert run(a, cam_a, until="cycle", max_time=120, fps=FPS).ok
 
     uri = cell()
     clock_b = ManualClock()
@@ -122,17 +113,14 @@ def test_observations_over_the_bus_give_the_same_commands_as_the_camera(table):
     with open_bus(uri, role="camera") as camera_bus, open_bus(uri, role="arm") as arm_bus:
         feed = DetectionFeed(arm_bus)
 
-        def frames():
-            f = cam_b.read()
-            obs = perception.observe(f)
+        def camera_process(_m, _item):  # one frame published after each step of the arm
+            obs = perception.observe(cam_b.read())
             publish_detections(camera_bus, perception.last_result, obs)
-            feed.update()
-            got = feed.take()
-            assert len(got) == 1
-            return got[0]
 
+        camera_process(b, None)
         b.semaphore("green")
-        run(b, clock_b, frames, lambda m: m.state == "waiting")
+        assert run(b, feed=feed, until="cycle", max_time=120, fps=FPS,
+                   on_step=camera_process).ok
     assert a.summary()["placed"] == b.summary()["placed"] == 3
     ca, cb = commands(arm_a), commands(arm_b)  # the bus carries µm and millidegrees
     assert [(c[0], c[-1]) for c in cb] == [(c[0], c[-1]) for c in ca]
@@ -181,18 +169,15 @@ def test_camera_gone_while_executing_pauses_after_the_motion_and_back_resumes(ta
     cbus = [open_bus(uri, role="camera")]
     cbus[0].announce()
 
-    def loop(until, max_frames=6000):
-        for _ in range(max_frames):
-            clock.advance(1 / FPS)
-            if cbus[0] is not None:
-                obs = perception.observe(cam.read())
-                publish_detections(cbus[0], perception.last_result, obs)
-            link.pump()
-            for o in feed.take() or [None]:
-                m.step(o)
-            if until():
-                return
-        raise AssertionError(f"still {m.state}")
+    def camera_process(_m, _item):  # the camera's side, in this process: one frame a step
+        if cbus[0] is not None:
+            obs = perception.observe(cam.read())
+            publish_detections(cbus[0], perception.last_result, obs)
+
+    def loop(until=None, max_time=6000 / FPS):
+        r = run(m, feed=feed, link=link, until=(lambda _m: until()) if until else None,
+                max_time=max_time, fps=FPS, on_step=camera_process)
+        assert r.reason == ("until" if until else "max-time"), f"still {m.state}"
 
     op.publish("semaphore", {"color": "green"})
     loop(lambda: m.is_in("executing") and m.index >= 2)
@@ -204,10 +189,7 @@ def test_camera_gone_while_executing_pauses_after_the_motion_and_back_resumes(ta
     assert lost and "camera" in lost[0].reason and "gone" in lost[0].reason
     pause = [e for e in m.log.events if e.trigger == "pause"][0]
     assert pause.src == moving and pause.src.startswith("executing")
-    for _ in range(60):  # stays paused without a camera
-        clock.advance(1 / FPS)
-        link.pump()
-        m.step(None)
+    loop(max_time=60 / FPS)  # stays paused without a camera
     assert m.state == "paused"
     cbus[0] = open_bus(uri, role="camera")
     cbus[0].announce()

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 
+from armsm.run import run
 from armsm.track import TrackAndGrasp, sim_config
 from hal.simtrack import Block, TrackWorld
 
@@ -14,12 +15,9 @@ TOL_XY_MM, TOL_Z_MM = 2.0, 2.0
 
 
 def _run(world, machine, until, max_s):
-    end = world.clock.now() + max_s
-    while world.clock.now() < end:
-        machine.step(world.camera.read())
-        if until(machine):
-            return
-    raise AssertionError(f"still in {machine.state} after {max_s} s")
+    """The library's run loop on the wrist camera until ``until(machine)``."""
+    r = run(machine, world.camera, until=until, max_time=max_s)
+    assert r.reason == "until", f"still in {machine.state} after {max_s} s"
 
 
 def test_moving_tag_is_followed_then_grasped_at_rest():
@@ -31,11 +29,9 @@ def test_moving_tag_is_followed_then_grasped_at_rest():
     # the block slides at 15 mm/s for 1.2 s; the arm follows it
     world.move_block(15.0, 8.0, until=world.clock.now() + 1.2)
     errors = []
-    moving_until = world.clock.now() + 1.2
-    while world.clock.now() < moving_until:
-        m.step(world.camera.read())
-        errors.append(math.hypot(*m.error_px))
-        assert m.grasps == 0  # never while it moves
+    run(m, world.camera, until=None, max_time=1.2,
+        on_step=lambda mm, _f: errors.append(math.hypot(*mm.error_px)))
+    assert m.grasps == 0  # never while it moves
     assert max(errors[10:]) < 40.0  # followed: the tag stays near the centre
     rest_t = world.clock.now()
     bx, by = world.block_xy()
@@ -45,7 +41,8 @@ def test_moving_tag_is_followed_then_grasped_at_rest():
     tx, ty, tz = m.target.target_mm
     assert math.hypot(tx - bx, ty - by) < TOL_XY_MM
     assert abs(tz - 20.0) < TOL_Z_MM
-    _run(world, m, lambda m: m.placed == 1 and m.state == "searching", 10.0)
+    r = run(m, world.camera, until="cycle", max_time=10.0)  # placed, back at the posture
+    assert r.ok and m.placed == 1 and m.state == "searching"
     assert world.held is False
     px, py = world.block_xy()
     place = world.arm.kin.forward(sim_config().place)
@@ -78,8 +75,9 @@ def _world(rng, rendered=False):
 
 
 def _steps(world, camera, m, until_t):
-    while world.clock.now() < until_t - 1e-9 and not m.grasps:
-        m.step(camera.read())
+    """Run until clock time ``until_t`` or the first grasp decision."""
+    if world.clock.now() < until_t - 1e-9:
+        run(m, camera, until=lambda mm: mm.grasps > 0 or mm.now >= until_t - 1e-9)
 
 
 def _creep(world, m, camera, rng, rest_s, px_s=15.0, seconds=3.0):
@@ -187,9 +185,10 @@ def _latency_run(rng, latency_s, history_s, seconds=4.0):
         f = camera.read()
         assert world.clock.now() - f.timestamp == pytest.approx(latency_s)
         m.step(f)
-        if m._point is not None and m.state in ("tracking", "settling", "validating"):
+        located = m.tag_location
+        if located is not None and m.state in ("tracking", "settling", "validating"):
             bx, by = f.truth["block_xy"]
-            errors.append(math.hypot(m._point.arm_mm[0] - bx, m._point.arm_mm[1] - by))
+            errors.append(math.hypot(located.arm_mm[0] - bx, located.arm_mm[1] - by))
     t = _decided_at(m)
     return np.array(errors), None if t is None else t - 2.0
 

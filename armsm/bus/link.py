@@ -263,6 +263,6 @@ class DetectionFeed:
 
 
 def _plain(value: Any) -> Any:
-    from armsm.core import _jsonable
+    from armsm.core import jsonable  # lazily: the bus does not need transitions
 
-    return _jsonable(value)
+    return jsonable(value)

@@ -1,0 +1,57 @@
+"""A camera process on the bus, as a machine the run loop drives (``armsm camera``).
+
+``CameraNode`` publishes each camera frame's tag detections and tracks on
+``armsm/<cell>/detections``; with a table calibration it also locates the frame's tags and
+bricks in the arm frame (``armsm.perceive.Observation``, the body's ``located`` field), which
+is what an arm process with ``--perception bus`` plans from. It has one working state,
+``publishing``, plus the ``fault`` and ``stopped`` every machine has; frames come from
+``armsm.run.run(node, camera, ...)``. Units: see ``armsm.perceive``.
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+from armsm.bus import Bus
+from armsm.bus.link import publish_detections
+from armsm.core import EventLog, MachineBase
+from hal.clock import Clock
+
+
+class CameraNode(MachineBase):
+    """Perceive every frame and publish it on ``bus`` (announced as role ``camera``).
+
+    ``config``: an ``armsm.pick.PickMachineConfig`` (detector, brick colours, brick height);
+    ``table``: a ``calib.table.TableCalibration`` to publish located objects too, or None for
+    pixels only. ``frames`` counts the frames published."""
+
+    INITIAL: ClassVar[str] = "publishing"
+    STATES: ClassVar[list] = ["publishing", "fault", "stopped"]
+    TRANSITIONS: ClassVar[list] = []
+
+    def __init__(self, bus: Bus, config: Any, table: Any = None, *,
+                 clock: Clock | None = None, log: EventLog | None = None) -> None:
+        super().__init__(clock, log)
+        self.bus, self.table = bus, table
+        self.frames = 0
+        self.perception = config.perception(table) if table is not None else None
+        if self.perception is None:
+            from vision.pipeline import VisionStep
+
+            self.vision = VisionStep(config.vision)
+        bus.announce("camera")
+
+    def step_publishing(self) -> None:
+        f = self.frame
+        if f is None:
+            return
+        if self.perception is not None:
+            obs = self.perception.observe(f)
+            publish_detections(self.bus, self.perception.last_result, obs)
+        else:
+            publish_detections(self.bus, self.vision.step(f.image, f.timestamp))
+        self.frames += 1
+
+    def summary(self) -> dict[str, Any]:
+        """Frames published, whether they were located, and the state."""
+        return {"state": self.state, "frames": self.frames, "located": self.table is not None}
