@@ -1,9 +1,7 @@
-"""Shared fixtures: Dobot device simulators served on a real pty and a loopback UDP port, and
-the table calibration of the recorded table fixture."""
+"""Shared fixtures: Dobot device simulators served on a real pty and a loopback UDP port (the
+shared helper functions are in ``tests/helpers.py``)."""
 
 from __future__ import annotations
-
-from pathlib import Path
 
 import pytest
 
@@ -11,24 +9,6 @@ import hal
 from hal.dobot.simulator import DobotDevice, LinkFaults, PtyServer, UdpServer
 
 FAST = "timeout=0.03&retries=12"
-TABLE_RECORDING = Path(__file__).resolve().parents[1] / "fixtures" / "recorded" / "table"
-
-
-def recorded_table_calibration():
-    """The projective table calibration of the recorded table fixture's first frame, with the
-    intrinsics the frame was rendered with (its truth)."""
-    import numpy as np
-
-    from calib.files import CameraModel
-    from calib.table import calibrate_table, load_layout
-    from vision.detect import DetectorConfig, TagDetector
-
-    f = hal.open_camera(f"recorded://{TABLE_RECORDING}").read()
-    c = f.truth["camera"]
-    k = np.array([[c["fx"], 0, c["cx"]], [0, c["fy"], c["cy"]], [0, 0, 1.0]])
-    cam = CameraModel(k, np.asarray(c["dist"]), c["width"], c["height"])
-    dets = TagDetector(DetectorConfig(quad_decimate=1.0)).detect(f.image)
-    return calibrate_table(dets, load_layout("seed"), f.size, camera=cam)
 
 
 def serve(kind: str, device: DobotDevice, faults: LinkFaults | None = None):

@@ -12,25 +12,13 @@ import pytest
 from click.testing import CliRunner
 
 from armsm.bus import BusError, Message, Presence, decode, encode, open_bus, parse_uri
-from armsm.bus.link import DetectionFeed, MachineLink, SimDock, publish_detections
+from armsm.bus.link import DetectionFeed, publish_detections
 from armsm.carrier import Carrier, cargo_from_scene
-from armsm.pick import PickAndPlace
-from armsm.run import run
-from armsm.sim import BUNDLED_SCENE, calibrate_world
+from armsm.sim import BUNDLED_SCENE
 from hal.simworld import world_from_file
+from tests.helpers import drive, inproc_cell, raw, sim_arm
 
-_n = 0
-
-
-def cell() -> str:
-    global _n
-    _n += 1
-    return f"inproc://test-{_n}"
-
-
-def raw(bus, topic, payload):
-    """A payload arriving on the wire as it is."""
-    bus._queue.put(("msg", topic, payload))
+cell = inproc_cell
 
 
 # -- envelope ------------------------------------------------------------------------------------
@@ -113,34 +101,7 @@ def test_zenoh_options_are_checked():
 
 
 # -- the machine on the bus ----------------------------------------------------------------------
-def sim_arm(uri, empty=True, require=()):
-    world = world_from_file(BUNDLED_SCENE)
-    if empty:
-        from dataclasses import replace
-
-        world.scene = replace(world.scene, bricks=[])
-    table = calibrate_world(world)
-    m = PickAndPlace(world.arm, table, clock=world.clock)
-    bus = open_bus(uri, role="arm")
-    link = MachineLink(m, bus, require=require)
-    SimDock(world, link)
-    return world, m, link
-
-
-def drive(world, m, link, until=None, others=(), max_time=4000 / 30):
-    """The library's run loop on the world's camera and the link, with ``others`` (agents in
-    this process: a carrier's ``step``) after every step, until ``until()``; without
-    ``until``: for ``max_time`` of the world's clock."""
-    def each(_m, _frame):
-        for other in others:
-            other()
-
-    r = run(m, world.camera, link=link, until=(lambda _m: until()) if until else None,
-            max_time=max_time, on_step=each)
-    assert r.reason == ("until" if until else "max-time"), f"still {m.state}"
-    return r
-
-
+@pytest.mark.slow
 def test_carrier_delivers_turns_green_and_leaves_after_the_arm_is_done():
     uri = cell()
     world, m, link = sim_arm(uri)
@@ -164,6 +125,7 @@ def test_carrier_delivers_turns_green_and_leaves_after_the_arm_is_done():
         b.close()
 
 
+@pytest.mark.slow
 def test_replayed_green_does_not_start_twice():
     uri = cell()
     world, m, link = sim_arm(uri, empty=False)
@@ -179,6 +141,7 @@ def test_replayed_green_does_not_start_twice():
     link.bus.close()
 
 
+@pytest.mark.slow
 def test_carrier_gone_pauses_after_the_current_motion_and_back_resumes():
     uri = cell()
     world, m, link = sim_arm(uri)
@@ -234,6 +197,7 @@ def test_detections_from_a_camera_process_reach_an_arm():
         assert len(body["tags"][0]["corners"]) == 4
 
 
+@pytest.mark.slow
 def test_cli_pick_on_the_bus_with_a_carrier_thread():
     from cli.main import cli
 

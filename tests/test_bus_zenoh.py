@@ -16,6 +16,7 @@ from pathlib import Path
 import pytest
 
 pytest.importorskip("zenoh", reason="eclipse-zenoh is not installed (pip install armsm[zenoh])")
+pytestmark = pytest.mark.slow  # several processes each: the quick subset leaves them out
 
 from armsm.bus import Message, open_bus  # noqa: E402
 
@@ -155,7 +156,7 @@ def test_killed_carrier_pauses_the_arm_after_its_motion_and_a_new_one_resumes(ce
 def _table_file(path: Path) -> Path:
     """A table calibration of the recorded table fixture (the camera process's)."""
     from calib.table import save_table
-    from tests.conftest import recorded_table_calibration
+    from tests.helpers import recorded_table_calibration
 
     save_table(path, recorded_table_calibration())
     return path

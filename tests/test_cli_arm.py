@@ -10,10 +10,7 @@ import pytest
 from click.testing import CliRunner
 
 from cli.main import cli
-
-
-def run(*args: str):
-    return CliRunner().invoke(cli, list(args))
+from tests.helpers import invoke as run
 
 
 def test_move_on_fake_waits_and_reports_pose():
@@ -79,6 +76,7 @@ def test_alarms_exit_code_and_clear(serve_sim, device):
     assert device.alarms == set()
 
 
+@pytest.mark.slow
 def test_console_script_runs_in_a_subprocess():
     """The installed entry point, not just the click object (no traceback on errors)."""
     exe = [sys.executable, "-c", "from cli.main import main; main()"]
@@ -91,6 +89,7 @@ def test_console_script_runs_in_a_subprocess():
     assert bad.stderr.count("\n") == 1 and "Traceback" not in bad.stderr
 
 
+@pytest.mark.slow
 def test_a_reader_that_goes_away_ends_the_command_quietly():
     """``armsm ... | head``: a closed stdout is no error message and no traceback."""
     import os

@@ -8,20 +8,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from click.testing import CliRunner
 
 import hal
 from calib.files import CameraModel, save_camera
 from calib.table import load_table
+from tests.helpers import invoke as run
 
 FIX = Path(__file__).resolve().parents[1] / "fixtures" / "recorded"
 IMAGE = str(FIX / "table" / "000000.jpg")
 
 
-def run(*args):
-    from cli.main import cli
-
-    return CliRunner().invoke(cli, [str(a) for a in args])
 
 
 @pytest.fixture(scope="module")

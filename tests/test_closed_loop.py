@@ -33,6 +33,7 @@ def on_tag_errors(world, drop=None):
                                 b.y_mm - tags[drop[b.color]].y_mm) for b in world.scene.bricks}
 
 
+@pytest.mark.slow
 def test_bricks_end_on_their_tags():
     world = world_from_file(BUNDLED_SCENE)
     table = calibrate_world(world)
@@ -44,6 +45,7 @@ def test_bricks_end_on_their_tags():
     assert world.arm.held is None
 
 
+@pytest.mark.slow
 def test_two_touching_bricks_of_one_colour_are_skipped_not_gripped_between():
     """Two black bricks side by side look like one 30 x 30 mm blob: the machine skips it with
     the reason and carries the other bricks; the black pair stays where it was."""
@@ -105,6 +107,7 @@ def test_sim_uris_share_one_world():
         forget_worlds()
 
 
+@pytest.mark.slow
 def test_unreachable_brick_is_skipped_in_the_loop():
     world = world_from_file(BUNDLED_SCENE)
     world.scene.bricks.append(Brick("red", 330, 150, 0))  # far out, beyond reach at the table
@@ -116,6 +119,7 @@ def test_unreachable_brick_is_skipped_in_the_loop():
     assert s["skipped"][0]["reason"].startswith("unreachable")
 
 
+@pytest.mark.slow
 def test_cli_pick_on_the_simulator(tmp_path):
     from cli.main import cli
 

@@ -409,6 +409,7 @@ def test_other_families():
     assert TagDetector(family="tag25h9").detect(image) == []
 
 
+@pytest.mark.slow
 def test_detector_lifecycle_and_tiny_images_exit_cleanly():
     """Creating and dropping detectors, releasing them and exiting must not crash (the binding's
     __del__ frees the family before the detector); tiny images used to segfault the library."""

@@ -151,6 +151,7 @@ def test_stop_cancels_queued_motions(sim):
 
 
 @pytest.mark.parametrize("seed", [1, 2])
+@pytest.mark.slow
 def test_exactly_once_under_20_percent_loss(link_kind, seed, serve_sim):
     dev = DobotDevice(time_scale=40.0)
     faults = LinkFaults(request_loss=0.2, reply_loss=0.2, seed=seed)
@@ -166,6 +167,7 @@ def test_exactly_once_under_20_percent_loss(link_kind, seed, serve_sim):
     arm.close()
 
 
+@pytest.mark.slow
 def test_many_ambiguous_losses_never_duplicate(serve_sim):
     """Heavy loss makes lost probes (the ambiguous case) common; still exactly once."""
     dev = DobotDevice(time_scale=40.0)

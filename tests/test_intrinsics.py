@@ -102,6 +102,7 @@ def test_truth_corners_match_opencv(camera, pose, cols, rows):
 
 
 # --- calibration --------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_recovers_intrinsics(result):
     m = result.model
     assert m.width == 640 and m.height == 480
@@ -112,6 +113,7 @@ def test_recovers_intrinsics(result):
     assert model_difference(m, rotate=True) < 0.3
 
 
+@pytest.mark.slow
 def test_rms_and_per_image_errors(result, views):
     boards, _ = views
     assert result.rms_px < 0.1 and result.model.rms_px == result.rms_px
@@ -122,10 +124,12 @@ def test_rms_and_per_image_errors(result, views):
         assert (err is None) if not found else (0 < err < 0.1)
 
 
+@pytest.mark.slow
 def test_image_without_board_is_rejected_and_named(result):
     assert result.rejected == ["off_image.png"]
 
 
+@pytest.mark.slow
 def test_too_few_boards_is_refused(views):
     boards, off = views
     images = [boards[0][1], off[1], boards[1][1]]  # unnamed: "image 1", "image 2", ...
@@ -133,6 +137,7 @@ def test_too_few_boards_is_refused(views):
         calibrate_camera(images, BOARD, SQUARE)
 
 
+@pytest.mark.slow
 def test_images_of_different_sizes_are_refused(views):
     boards, _ = views
     small = cv2.resize(boards[1][1], (320, 240))
@@ -140,6 +145,7 @@ def test_images_of_different_sizes_are_refused(views):
         calibrate_camera([("a", boards[0][1]), ("b", small)], BOARD, SQUARE)
 
 
+@pytest.mark.slow
 def test_absurd_rms_and_wrong_board_are_refused(views):
     boards, _ = views
     images = [(n, img) for n, img, _ in boards[:5]]
@@ -149,6 +155,7 @@ def test_absurd_rms_and_wrong_board_are_refused(views):
         calibrate_camera(images[:2], (8, 6), SQUARE)
 
 
+@pytest.mark.slow
 def test_progress_is_reported_per_image(views):
     boards, _ = views
     seen = []
@@ -173,6 +180,7 @@ def run(*args):
     return CliRunner().invoke(cli, ["calibrate", "camera", *map(str, args)])
 
 
+@pytest.mark.slow
 def test_cli_writes_a_camera_file(image_dir, tmp_path, result):
     out = tmp_path / "camera.yaml"
     images = sorted(image_dir.glob("board*.png")) + [image_dir / "off_image.png"]
@@ -188,6 +196,7 @@ def test_cli_writes_a_camera_file(image_dir, tmp_path, result):
     assert cam.rms_px == pytest.approx(result.rms_px)
 
 
+@pytest.mark.slow
 def test_cli_failure_writes_nothing_and_keeps_an_existing_file(image_dir, tmp_path):
     out = tmp_path / "camera.yaml"
     res = run(image_dir / "off_image.png", "--board", "9x6", "--square", "25", "-o", out)

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import json
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -23,17 +22,14 @@ from armsm.run import run
 from armsm.sim import BUNDLED_SCENE
 from calib.table import save_table
 from hal.clock import ManualClock
-from tests.conftest import recorded_table_calibration
+from tests.helpers import TABLE_RECORDING, drive, inproc_cell, recorded_table_calibration, sim_arm
 
-TABLE = Path(__file__).resolve().parents[1] / "fixtures" / "recorded" / "table"
+TABLE = TABLE_RECORDING
 FPS = 30.0
-_n = 0
 
 
 def cell() -> str:
-    global _n
-    _n += 1
-    return f"inproc://perceive-{_n}"
+    return inproc_cell("perceive")
 
 
 @pytest.fixture(scope="module")
@@ -94,6 +90,7 @@ def test_malformed_observations_name_the_field(table, change, named):
 
 
 # -- the machine fed with observations -----------------------------------------------------------
+@pytest.mark.slow
 def test_observations_over_the_bus_give_the_same_commands_as_the_camera(table):
     """One machine on the camera, one with no table fed through the bus: same plan, same
     commands, in the same order."""
@@ -113,9 +110,12 @@ def test_observations_over_the_bus_give_the_same_commands_as_the_camera(table):
     with open_bus(uri, role="camera") as camera_bus, open_bus(uri, role="arm") as arm_bus:
         feed = DetectionFeed(arm_bus)
 
-        def camera_process(_m, _item):  # one frame published after each step of the arm
-            obs = perception.observe(cam_b.read())
-            publish_detections(camera_bus, perception.last_result, obs)
+        def camera_process(m, _item):
+            """One frame published after each step of the arm while it looks (it takes
+            observations only while perceiving; perceiving every frame would cost ~20 s)."""
+            if m.state in ("waiting", "perceiving"):
+                obs = perception.observe(cam_b.read())
+                publish_detections(camera_bus, perception.last_result, obs)
 
         camera_process(b, None)
         b.semaphore("green")
@@ -127,7 +127,7 @@ def test_observations_over_the_bus_give_the_same_commands_as_the_camera(table):
     for x, y in zip(ca, cb, strict=True):
         assert np.allclose([v for v in x if isinstance(v, float)],
                            [v for v in y if isinstance(v, float)], atol=2e-3)
-    assert feed.received > 5 and feed.rejected == 0
+    assert feed.received >= b.config.perceive_frames and feed.rejected == 0
 
 
 def test_a_machine_without_a_table_faults_on_a_camera_frame():
@@ -169,8 +169,10 @@ def test_camera_gone_while_executing_pauses_after_the_motion_and_back_resumes(ta
     cbus = [open_bus(uri, role="camera")]
     cbus[0].announce()
 
-    def camera_process(_m, _item):  # the camera's side, in this process: one frame a step
-        if cbus[0] is not None:
+    def camera_process(m, _item):
+        """The camera's side, in this process: one frame a step while the arm looks (what
+        this test is about is the camera's presence, not its frames)."""
+        if cbus[0] is not None and m.state in ("waiting", "perceiving"):
             obs = perception.observe(cam.read())
             publish_detections(cbus[0], perception.last_result, obs)
 
@@ -201,9 +203,9 @@ def test_camera_gone_while_executing_pauses_after_the_motion_and_back_resumes(ta
 
 
 # -- the carrier notices the arm going -----------------------------------------------------------
+@pytest.mark.slow
 def test_carrier_turns_red_when_the_arm_dies_and_fails_when_none_comes_back():
     uri = cell()
-    from tests.test_bus import drive, sim_arm
 
     world, m, link = sim_arm(uri)
     cbus = open_bus(uri, role="carrier")
@@ -228,9 +230,9 @@ def test_carrier_turns_red_when_the_arm_dies_and_fails_when_none_comes_back():
         b.close()
 
 
+@pytest.mark.slow
 def test_carrier_delivers_again_to_an_arm_that_restarted():
     uri = cell()
-    from tests.test_bus import drive, sim_arm
 
     world, m, link = sim_arm(uri)
     cbus = open_bus(uri, role="carrier")
@@ -307,6 +309,7 @@ def test_cli_pick_perception_bus_usage(args, says):
     assert res.exit_code == 2 and says in res.output
 
 
+@pytest.mark.slow
 def test_cli_pick_on_a_fake_arm_with_a_recorded_camera_finishes(table_file):
     """A virtual-clock arm with a camera of its own: the clock moves one frame per loop (it
     used to stand still, so the command never ended)."""

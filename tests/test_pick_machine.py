@@ -14,7 +14,7 @@ from armsm.core import EventLog
 from armsm.pick import PickAndPlace, PickMachineConfig
 from armsm.plan import PickConfig
 from hal.clock import ManualClock
-from tests.conftest import recorded_table_calibration
+from tests.helpers import recorded_table_calibration
 
 TABLE = Path(__file__).resolve().parents[1] / "fixtures" / "recorded" / "table"
 FPS = 30.0
@@ -57,6 +57,7 @@ def brick_sequence(bx, by, r, tx, ty):
             ("gripper", "open"), ("move_to", tx, ty, up, r, "movl")]
 
 
+@pytest.mark.slow
 def test_good_scene_exact_states_and_commands(table):
     rig = Rig(table)
     rig.m.semaphore("green")
@@ -108,6 +109,7 @@ def test_alarm_mid_move_faults_then_recovers(table):
     assert rig.arm.alarms() == []
 
 
+@pytest.mark.slow
 def test_red_mid_plan_finishes_the_motion_then_pauses(table):
     rig = Rig(table)
     rig.m.semaphore("green")
@@ -162,6 +164,7 @@ def test_out_of_reach_bricks_are_skipped_with_reasons(table):
     assert [e.trigger for e in rig.m.log.events if e.kind == "decision"].count("skip") == 2
 
 
+@pytest.mark.slow
 def test_missing_drop_tag_is_skipped(table):
     cfg = PickMachineConfig(pick=PickConfig(drop_tags={"red": 9, "black": 2, "white": 1}))
     rig = Rig(table, config=cfg)
@@ -181,6 +184,7 @@ def test_arm_that_stops_answering_ends_stopped(table):
     assert "NotRespondingError" in rig.m.log.events[-1].reason
 
 
+@pytest.mark.slow
 def test_motion_timeout_is_a_fault(table):
     cfg = PickMachineConfig(motion_margin_s=0.5)
     rig = Rig(table, config=cfg)

@@ -93,6 +93,7 @@ def moving_scene():
 # --------------------------------------------------------------------- (a) smoothing
 
 
+@pytest.mark.slow
 def test_static_tag_filtered_jitter_at_least_3x_lower(still_scene):
     """Std over frames 30..179 of the raw detected centre vs the filtered track centre, per tag
     and axis, pooled as 1 / sqrt(mean(var_filtered / var_raw)) over 4 tags x 2 axes.
@@ -117,6 +118,7 @@ def test_static_tag_filtered_jitter_at_least_3x_lower(still_scene):
 # --------------------------------------------------------------------- (b) lag
 
 
+@pytest.mark.slow
 def test_constant_velocity_steady_state_error_bounded(moving_scene):
     """After 0.5 s, |track centre - true centre| < 0.3 px (measured max ~0.1) at 100 px/s: the
     constant-velocity model has no steady-state lag; the velocity is within 2 % of the truth."""
@@ -138,6 +140,7 @@ def test_constant_velocity_steady_state_error_bounded(moving_scene):
 # --------------------------------------------------------------------- (c) stationarity
 
 
+@pytest.mark.slow
 def test_tag_at_rest_becomes_stationary_quickly_and_slow_tag_never(still_scene):
     """At rest: stationary from the 12th frame (0.37 s; bound here 0.5 s) and every frame after.
     A tag creeping at 15 px/s (9 mm/s) is never stationary in 6 s."""
@@ -173,6 +176,7 @@ def loss_scene():
     return frames, run(frames)
 
 
+@pytest.mark.slow
 def test_hidden_tag_track_ends_after_max_missed_and_new_track_on_return(loss_scene):
     _, results = loss_scene
     max_missed = TrackerConfig().max_missed
@@ -196,6 +200,7 @@ def test_hidden_tag_track_ends_after_max_missed_and_new_track_on_return(loss_sce
     assert back is not None and back.serial != serial_before and back.hits == min_hits
 
 
+@pytest.mark.slow
 def test_tag_leaving_the_image_ends_its_track(loss_scene):
     frames, results = loss_scene
     seen = [i for i, r in enumerate(results) if any(d.id == 6 for d in r.detections)]
@@ -234,6 +239,7 @@ def roi_vs_full():
     return frames, full, crop, mask
 
 
+@pytest.mark.slow
 def test_roi_mask_method_is_bit_identical_to_full_frame(roi_vs_full):
     """The default method: the same detections, float for float, hence the same tracks."""
     _, full, _, mask = roi_vs_full
@@ -257,6 +263,7 @@ def test_roi_mask_method_is_bit_identical_to_full_frame(roi_vs_full):
         assert not nxt.diagnostics.full_frame and any(d.id == 3 for d in nxt.detections)
 
 
+@pytest.mark.slow
 def test_roi_crop_method_same_ids_centres_within_005_px(roi_vs_full):
     """Same ids in every frame, centres and corners within 0.05 px, hence the same tracks.
 
@@ -277,6 +284,7 @@ def test_roi_crop_method_same_ids_centres_within_005_px(roi_vs_full):
     assert sum(not r.diagnostics.full_frame for r in roi) >= 0.8 * len(roi)
 
 
+@pytest.mark.slow
 def test_roi_windows_hold_the_tags_with_margin(roi_vs_full):
     """Every detected tag lies >= 8 * quad_decimate px inside a searched window (whole image
     edges excepted), the condition for the detector to see the same pixels around it as in the

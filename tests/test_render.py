@@ -46,6 +46,7 @@ def test_straight_down_orientation():
 
 
 @pytest.mark.parametrize(("tilt", "dist"), [(0.0, (0, 0, 0, 0, 0)), (20.0, DIST)])
+@pytest.mark.slow
 def test_detected_corners_match_truth(tilt, dist):
     img, truth, _ = render(SCENE, camera(tilt, dist), Effects(noise_sigma=1.0))
     dets = {d.id: d for d in TagDetector(DetectorConfig(quad_decimate=1.0)).detect(img)}

@@ -12,7 +12,6 @@ import time
 from pathlib import Path
 
 import pytest
-from click.testing import CliRunner
 
 from armsm.core import EventLog
 from armsm.pick import PickAndPlace
@@ -20,9 +19,9 @@ from armsm.run import RunResult, run
 from armsm.sim import BUNDLED_SCENE, BUNDLED_TABLE, calibrate_world
 from armsm.track import TrackAndGrasp, sim_config
 from calib.table import load_table
-from cli.main import cli
 from hal.simtrack import Block, TrackWorld
 from hal.simworld import world_from_file
+from tests.helpers import invoke
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -33,6 +32,7 @@ def sim_pick(**kw):
     return world, m
 
 
+@pytest.mark.slow
 def test_one_cycle_places_the_bricks_and_says_why_it_ended():
     world, m = sim_pick()
     m.semaphore("green")
@@ -71,6 +71,7 @@ def test_a_fault_on_the_way_is_not_ok_even_when_the_cycle_ends():
     assert r.faults and "0x44" in r.faults[0]
 
 
+@pytest.mark.slow
 def test_until_callable_and_stopped():
     world, m = sim_pick()
     m.semaphore("green")
@@ -132,6 +133,7 @@ def test_bad_arguments_are_refused():
             run(m, world.camera, **kw)
 
 
+@pytest.mark.slow
 def test_track_cycle_ends_when_the_tag_is_placed_and_the_arm_is_back():
     world = TrackWorld(Block(x=25.0, y=255.0))
     m = TrackAndGrasp(world.arm, sim_config(), clock=world.clock, log=EventLog())
@@ -152,6 +154,7 @@ def test_calibration_shipped_with_the_bundled_scene_is_current():
         assert np.abs(fresh.pixel_to_table(uv, h) - shipped.pixel_to_table(uv, h)).max() < 0.01
 
 
+@pytest.mark.slow
 def test_readme_embedding_example_runs_verbatim_and_ends(tmp_path):
     text = (ROOT / "README.md").read_text()
     start = text.index("Embedding it in another application")
@@ -170,10 +173,9 @@ def test_readme_embedding_example_runs_verbatim_and_ends(tmp_path):
 
 
 # -- the CLI's exit codes ---------------------------------------------------------------------
-def invoke(*args):
-    return CliRunner().invoke(cli, list(args))
 
 
+@pytest.mark.slow
 def test_cli_pick_exit_codes_tell_success_from_giving_up():
     ok = invoke("pick", "--go")
     assert ok.exit_code == 0, ok.output

@@ -158,6 +158,7 @@ def test_wrong_layout_position_is_refused_naming_the_tag(straight, tmp_path):
         calibrate(dets, layout=load_layout(tmp_path / "bad.yaml"))
 
 
+@pytest.mark.slow
 def test_camera_size_must_match(tilted):
     dets, _, cam = tilted
     small = CameraModel(cam.camera_matrix, cam.distortion, 320, 240)

@@ -7,6 +7,9 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+import pytest
+
 from armsm.run import run
 from armsm.track import TrackAndGrasp, sim_config
 from hal.simtrack import Block, TrackWorld
@@ -20,6 +23,7 @@ def _run(world, machine, until, max_s):
     assert r.reason == "until", f"still in {machine.state} after {max_s} s"
 
 
+@pytest.mark.slow
 def test_moving_tag_is_followed_then_grasped_at_rest():
     world = TrackWorld(Block(x=-10.0, y=235.0))
     m = TrackAndGrasp(world.arm, sim_config(), clock=world.clock)
@@ -51,9 +55,6 @@ def test_moving_tag_is_followed_then_grasped_at_rest():
 
 
 # -- the grasp decision: never while the tag moves, soon after it rests -----------------------
-import numpy as np  # noqa: E402
-import pytest  # noqa: E402
-
 from hal.simtrack import ProjectedCamera, ProjectedVision  # noqa: E402
 
 FPS = 30.0
@@ -113,6 +114,7 @@ def test_slowly_moving_tag_is_never_decided(speed):
         assert m.error_px is not None and max(map(abs, m.error_px)) < 5.0  # followed
 
 
+@pytest.mark.slow
 def test_rest_then_creep_is_never_decided():
     """Rest 0.05-0.25 s, then creep at 15 px/s: no decision once the creep has begun (20 runs,
     projected vision)."""
@@ -123,6 +125,7 @@ def test_rest_then_creep_is_never_decided():
         assert _decided_at(m) is None, (k, onset, m.log.reasons("still"))
 
 
+@pytest.mark.slow
 def test_resting_tag_is_decided_within_half_a_second():
     """After a 15 mm/s slide the tag rests; the decision comes within 0.5 s (median <= 0.4 s,
     every run; 30 runs, projected vision; 100-run figures: benchmarks/bench_track.py) and the
@@ -149,6 +152,7 @@ def test_resting_tag_is_decided_within_half_a_second():
     # it back (track.py: the axial bound allows for them)
 
 
+@pytest.mark.slow
 def test_rendered_slow_tag_and_creep_never_decided_and_rest_decided_fast():
     """The same with the real renderer and detector (fewer runs: rendering is slow)."""
     rng = np.random.default_rng(5)

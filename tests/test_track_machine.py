@@ -72,9 +72,16 @@ def rec(tmp_path_factory):
         "empty": _record(base / "empty", 4, Block(x=400.0, y=600.0)),
         "nodepth": _record(base / "nodepth", 12, Block(x=x, y=y), zero_depth=True),
         "far": _record(base / "far", 12, Block(x=fx, y=fy), table_z=-150.0),
-        "slow": _record(base / "slow", 60, Block(x=x - 5.0, y=y), motion=(5.0, 0.0)),
         "xy": (x, y),
     }
+
+
+@pytest.fixture(scope="module")
+def slow_rec(tmp_path_factory):
+    """A tag sliding at 5 mm/s (60 frames, looped)."""
+    x, y = _centre_block()
+    return _record(tmp_path_factory.mktemp("track") / "slow", 60, Block(x=x - 5.0, y=y),
+                   motion=(5.0, 0.0))
 
 
 class Rig:
@@ -118,6 +125,7 @@ GRASP_STATES = ["grasping_orient", "grasping_approach", "grasping_close", "grasp
 LOOK = ["idle", "returning", "searching", "tracking", "settling", "validating"]
 
 
+@pytest.mark.slow
 def test_good_scene_exact_states_and_commands(rec):
     rig = Rig(rec["good"])
     rig.m.go()
@@ -240,8 +248,9 @@ def test_camera_that_stops(rec):
     assert [c[0] for c in rig.commands()] == ["move_joints", "stop", "move_joints"]
 
 
-def test_slowly_moving_tag_never_grasped(rec):
-    rig = Rig(rec["slow"])
+@pytest.mark.slow
+def test_slowly_moving_tag_never_grasped(slow_rec):
+    rig = Rig(slow_rec)
     rig.m.go()
     t0 = rig.clock.now()
     rig.run(lambda m: m.clock.now() - t0 > 6.0)
@@ -260,6 +269,7 @@ def test_arm_that_stops_answering_ends_stopped(rec):
     assert "NotRespondingError" in rig.m.log.events[-1].reason
 
 
+@pytest.mark.slow
 def test_motion_timeout_is_a_fault(rec):
     rig = Rig(rec["good"], config=sim_config(motion_margin_s=0.5))
     rig.m.go()

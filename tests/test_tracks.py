@@ -64,6 +64,7 @@ def test_model_matrices_match_textbook_and_filterpy():
 # --- smoothing, lag, velocity ---------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_static_tag_jitter_reduced_at_least_3x():
     """Std of the centre about the true position, pooled over 10 runs of 10 s (after 1 s).
 
@@ -119,6 +120,7 @@ def test_static_tag_becomes_stationary_quickly_and_stays():
     assert worst < 0.8  # s after the first detection (median about 0.47 s at 1.5 px noise)
 
 
+@pytest.mark.slow
 def test_slow_tag_never_stationary():
     """15 px/s with 1.5 px noise, 100 seeds x 4 s: not one frame may say "stationary"."""
     config = TrackerConfig()
