@@ -146,10 +146,9 @@ def buzzer(c: _ArmContext, seconds: float) -> None:
 def torque(c: _ArmContext, state: str) -> None:
     """Switch the servos' holding torque on or off (off: move the arm by hand)."""
     a = c.arm
-    switch = getattr(a, "torque", None)
-    if "torque" not in a.capabilities or not callable(switch):
+    if "torque" not in a.capabilities:
         raise NotSupportedError(f"{a.model} has no torque switch")
-    switch(state == "on")
+    a.torque(state == "on")
     c.emit({"torque": state == "on"}, f"torque: {state}")
 
 
