@@ -31,11 +31,11 @@ def free_port() -> int:
 
 @pytest.fixture
 def cell():
-    """(arm URI, peer URI) of a fresh cell on a free loopback port."""
+    """(arm URI, peer URI) of a fresh cell whose hub is a free loopback port (the default
+    topology; both URIs are the same)."""
     port = free_port()
-    ep = f"tcp/127.0.0.1:{port}"
-    name = f"t{port}"
-    return f"zenoh://{name}?listen={ep}&connect={ep}", f"zenoh://{name}?connect={ep}"
+    uri = f"zenoh://t{port}?hub=tcp/127.0.0.1:{port}"
+    return uri, uri
 
 
 @pytest.fixture

@@ -2,13 +2,22 @@
 operator. Two backends with one interface (``Bus``):
 
 * ``inproc://CELL`` — in this process only (the default; no extra dependency);
-* ``zenoh://CELL?listen=tcp/127.0.0.1:7447&connect=tcp/127.0.0.1:7447`` — eclipse-zenoh peers
-  (``pip install armsm[zenoh]``; imported only when such a URI is opened). Options:
-  ``listen`` and ``connect`` (endpoints, comma-separated or repeated; both default to
-  ``tcp/127.0.0.1:7447``: the first process binds it, the others connect to it — a busy listen
-  port is not an error), ``mode`` (``peer``, default, or ``client``), ``multicast`` (``1`` to
-  enable multicast scouting; off by default). Nothing listens on another interface than
-  loopback unless a ``listen`` endpoint says so.
+* ``zenoh://CELL`` — eclipse-zenoh peers (``pip install armsm[zenoh]``; imported only when such
+  a URI is opened). Topology on one machine (the default): every process is a peer that tries
+  to listen on the cell's hub endpoint (``hub=``, default ``tcp/127.0.0.1:7447``; one process
+  holds it at a time, the others retry every 0.1-0.5 s) and on an ephemeral loopback port of
+  its own, and connects to the hub. The hub's holder hands newcomers the others' locators
+  (zenoh's gossip scouting) and every process links to every other directly, so the cell is a
+  full mesh: the holder's death (the first process, say) splits nothing, and another process
+  takes the hub port for later newcomers. Across machines: ``armsm bus router`` on one
+  machine (a zenoh router on ``tcp/0.0.0.0:7447``) and ``zenoh://CELL?connect=tcp/HOST:7447``
+  in every process (it then listens on an ephemeral port of every interface; the router passes
+  discovery on and forwards between peers that cannot reach each other). Options: ``hub``,
+  or ``listen`` and ``connect`` (endpoints, comma-separated or repeated) to lay it out
+  yourself, ``mode`` (``peer``, default, or ``client``: through a router only), ``multicast``
+  (``1`` to enable multicast scouting; off by default). Nothing listens on another interface
+  than loopback unless a ``connect`` endpoint is another machine or a ``listen`` endpoint
+  says so.
 
 Key expressions, all under one cell name (letters, digits, ``-``, ``_``)::
 

@@ -20,11 +20,14 @@ from typing import Any
 
 from armsm.bus import Bus, BusError, key
 
-DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+#: the hub every process of a cell on one machine tries to listen on and connects to
+DEFAULT_HUB = "tcp/127.0.0.1:7447"
 #: topic -> (congestion control, priority) names of zenoh's enums; see the module docstring
 TOPIC_QOS = {"detections": ("DROP", "DATA")}
 CONTROL_QOS = ("BLOCK", "INTERACTIVE_HIGH")
-_OPTIONS = {"listen", "connect", "mode", "multicast"}
+_OPTIONS = {"listen", "connect", "mode", "multicast", "hub"}
+#: retry a listen or connect that failed (port taken, nobody there yet) every 0.1-0.5 s, forever
+_RETRY = '{"period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 1.5}'
 
 
 def _zenoh() -> Any:
@@ -36,9 +39,16 @@ def _zenoh() -> Any:
     return zenoh
 
 
-def zenoh_config(opts: dict[str, list[str]]) -> Any:
-    """A ``zenoh.Config`` from bus URI options (see ``armsm.bus``)."""
-    zenoh = _zenoh()
+def _loopback(endpoint: str) -> bool:
+    host = endpoint.partition("/")[2].rpartition(":")[0].strip("[]")
+    return host in ("localhost", "::1") or host.startswith("127.")
+
+
+def topology(opts: dict[str, list[str]]) -> tuple[str, list[str], list[str]]:
+    """(mode, listen endpoints, connect endpoints) of a bus URI's options (see the module
+    docstring): by default the hub arrangement on one machine; with ``connect`` and no
+    ``listen``, a listener of our own on an ephemeral port (on every interface when a connect
+    endpoint is another machine, else on loopback) so the peers we learn of can reach us."""
     unknown = set(opts) - _OPTIONS
     if unknown:
         raise BusError(f"unknown zenoh bus option(s) {', '.join(sorted(unknown))}; "
@@ -46,20 +56,55 @@ def zenoh_config(opts: dict[str, list[str]]) -> Any:
     mode = (opts.get("mode") or ["peer"])[-1]
     if mode not in ("peer", "client"):
         raise BusError(f"zenoh bus mode must be peer or client, not {mode!r}")
-    given = "listen" in opts or "connect" in opts
-    listen = opts.get("listen", [] if given else [DEFAULT_ENDPOINT])
-    connect = opts.get("connect", [] if given else [DEFAULT_ENDPOINT])
+    hub = opts.get("hub")
+    if hub is not None and ("listen" in opts or "connect" in opts):
+        raise BusError("give hub= or listen=/connect=, not both")
+    for ep in [*(hub or []), *opts.get("listen", []), *opts.get("connect", [])]:
+        if "/" not in ep or ":" not in ep.partition("/")[2]:
+            raise BusError(f"bad zenoh endpoint {ep!r} (expected e.g. tcp/127.0.0.1:7447)")
+    if "listen" in opts:
+        listen, connect = list(opts["listen"]), list(opts.get("connect", []))
+    elif "connect" in opts:
+        connect = list(opts["connect"])
+        everywhere = not all(_loopback(ep) for ep in connect)
+        listen = ["tcp/0.0.0.0:0" if everywhere else "tcp/127.0.0.1:0"]
+    else:
+        h = (hub or [DEFAULT_HUB])[-1]
+        listen, connect = [h, "tcp/127.0.0.1:0"], [h]
     if mode == "client":
         listen = []
+    return mode, listen, connect
+
+
+def zenoh_config(opts: dict[str, list[str]]) -> Any:
+    """A ``zenoh.Config`` from bus URI options (see ``armsm.bus`` and ``topology``)."""
+    mode, listen, connect = topology(opts)
+    zenoh = _zenoh()
     conf = zenoh.Config()
     conf.insert_json5("mode", json.dumps(mode))
     conf.insert_json5("listen/endpoints", json.dumps(listen))
-    conf.insert_json5("listen/exit_on_failure", "false")  # port taken: another peer has it
+    conf.insert_json5("listen/exit_on_failure", "false")  # the hub's port taken: retry it
+    conf.insert_json5("listen/timeout_ms", "0")  # no blocking wait (-1 hangs close())
+    conf.insert_json5("listen/retry", _RETRY)
     conf.insert_json5("connect/endpoints", json.dumps(connect))
     conf.insert_json5("connect/exit_on_failure", "false")
-    conf.insert_json5("connect/retry", '{"period_init_ms": 100, "period_max_ms": 500}')
+    conf.insert_json5("connect/timeout_ms", "-1")
+    conf.insert_json5("connect/retry", _RETRY)
     multicast = (opts.get("multicast") or ["0"])[-1] in ("1", "true", "yes")
     conf.insert_json5("scouting/multicast/enabled", json.dumps(multicast))
+    conf.insert_json5("scouting/gossip/enabled", "true")
+    conf.insert_json5("scouting/gossip/autoconnect", '{"peer": ["router", "peer"]}')
+    return conf
+
+
+def router_config(listen: list[str]) -> Any:
+    """A ``zenoh.Config`` of a zenoh router listening on ``listen`` (``armsm bus router``):
+    it forwards discovery (gossip) and, between peers that cannot reach each other, data."""
+    zenoh = _zenoh()
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"router"')
+    conf.insert_json5("listen/endpoints", json.dumps(listen))
+    conf.insert_json5("scouting/multicast/enabled", "false")
     return conf
 
 
