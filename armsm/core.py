@@ -290,16 +290,16 @@ class MachineBase:
         """Count the camera timeout from now (on entering a state that needs frames)."""
         self.last_frame_t = self.now
 
-    def frame_or_timeout(self) -> Any:
+    def frame_or_timeout(self, why: str = "") -> Any:
         """This step's frame, or None; with none for longer than ``camera_timeout_s`` since the
         last one (or ``restart_camera_timeout``), the machine faults ("camera stopped: no
-        frame for S s while STATE")."""
+        frame for S s while STATE", then ``why`` when given)."""
         f = self.frame
         if f is None:
             gone = self.now - self.last_frame_t
             if gone > self.camera_timeout_s:
                 self.fire("fault", f"camera stopped: no frame for {gone:.1f} s while "
-                                   f"{self.state}")
+                                   f"{self.state}" + (f": {why}" if why else ""))
             return None
         self.last_frame_t = self.now
         return f

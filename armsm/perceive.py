@@ -31,13 +31,17 @@ class Observation:
     """One frame's objects in the arm frame: ``tags`` (Kalman-smoothed centres, yaw from the
     frame's corners) and ``bricks`` (top centres at the configured brick height); ``t`` is the
     frame's timestamp on the camera's clock (s), ``table_z_mm`` the table plane of the
-    calibration that located them, ``size`` the image size (width, height) px."""
+    calibration that located them, ``size`` the image size (width, height) px; ``age_s``: how
+    old it was when handed to the machine (wall-clock seconds from the frame's processing on
+    the camera's side to the hand-over; 0 when made in this process), which the pick machine
+    bounds (``PickMachineConfig.max_observation_age_s``)."""
 
     t: float
     tags: tuple[Located, ...]
     bricks: tuple[Located, ...]
     table_z_mm: float
     size: tuple[int, int]
+    age_s: float = 0.0
 
     def as_dict(self) -> dict:
         """The JSON form (the ``located`` field of a bus ``detections`` body)."""

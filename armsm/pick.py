@@ -59,6 +59,9 @@ class PickMachineConfig:
     motion_margin_s: float = 10.0
     #: no frame for this long (s) while perceiving is a fault
     camera_timeout_s: float = 2.0
+    #: observations made elsewhere (``Observation.age_s``: a camera process on the bus) older
+    #: than this (s) are not planned from; only stale ones for ``camera_timeout_s`` is a fault
+    max_observation_age_s: float = 0.5
     #: go home after a plan is carried out (or when there is nothing to do)
     home_when_done: bool = True
     #: per-state timeouts (s) by state name (a parent's covers its children)
@@ -124,6 +127,7 @@ class PickAndPlace(MachineBase):
         self._bricks: list[Located] = []
         self._tags: dict[int, list[Located]] = {}
         self._frames = 0
+        self._stale = 0.0
 
     # -- public control ----------------------------------------------------------------------
     def semaphore(self, color: str) -> None:
@@ -159,15 +163,26 @@ class PickAndPlace(MachineBase):
             self.pick = replace(self.pick, table_z_mm=z_mm)
 
     def enter_perceiving(self) -> None:
+        self._stale = 0.0  # the age (s) of the last stale observation, 0: none since a fresh
         if self.perception is not None:
             self.perception.reset()
         self._bricks, self._tags, self._frames = [], {}, 0
         self.restart_camera_timeout()
 
     def step_perceiving(self) -> None:
-        f = self.frame_or_timeout()
+        f = self.frame
+        if isinstance(f, Observation) and f.age_s > self.config.max_observation_age_s:
+            if not self._stale:
+                self.decide("stale", f"observation {f.age_s:.2f} s old (limit "
+                                     f"{self.config.max_observation_age_s:g} s): not planned from",
+                            age_s=round(f.age_s, 3))
+            self._stale = f.age_s
+            self.frame = None
+        f = self.frame_or_timeout(f"the last observations were stale ({self._stale:.2f} s old)"
+                                  if self._stale else "")
         if f is None:
             return
+        self._stale = 0.0
         if isinstance(f, Observation):
             obs = f
             self._table_z(obs.table_z_mm)
@@ -184,6 +199,12 @@ class PickAndPlace(MachineBase):
         if self._frames >= self.config.perceive_frames:
             self.fire("perceived", f"{self._frames} frames observed",
                       bricks=len(self._bricks), tags=sorted(self._tags))
+
+    @property
+    def stale_s(self) -> float:
+        """While perceiving: the age (s) of the last observation refused as stale since the last
+        fresh one (0: none)."""
+        return self._stale if self.state == "perceiving" else 0.0
 
     # -- planning ------------------------------------------------------------------------------
     def enter_planning(self) -> None:

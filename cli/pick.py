@@ -54,7 +54,8 @@ def _annotate(frame, machine):
                    "(inproc://CELL, zenoh://CELL?listen=...&connect=...).")
 @click.option("--require", multiple=True, metavar="ROLE",
               help="With --bus: pause (after the current motion) while no peer of this role "
-                   "(carrier, camera...) is present. The sender of a green is always required.")
+                   "(carrier, camera...) is present. The sender of a green is required too, "
+                   "unless it is an operator.")
 @click.option("--speed", type=click.FloatRange(min=0.01), default=1.0, show_default=True,
               help="With --bus on the simulator: simulated seconds per wall second.")
 @click.option("--empty-table", is_flag=True,
@@ -100,7 +101,8 @@ def pick(hal_uri: str | None, camera_uri: str | None, table_path: str | None,
                                log=EventLog(rig.sink))
         report = RunReporter(machine, _status_text, frames_dir=frames_dir, annotate=_annotate,
                              also=("perceiving",), decisions=lambda ev: ev.trigger in (
-                                 "skip", "presence-lost", "presence-back"))
+                                 "skip", "presence-lost", "presence-back", "why", "stale",
+                                 "refused"))
         link, feed = rig.join(machine, bus_uri, require, perception == "bus")
         if go:
             machine.semaphore("green")
@@ -118,6 +120,7 @@ def pick(hal_uri: str | None, camera_uri: str | None, table_path: str | None,
             link.publish_state()
             link.flush()
             summary["pause_reason"] = link.pause_reason
+            summary["why"] = link.why
         if rig.world is not None:
             summary["bricks_on_their_tags"] = bricks_on_their_tags(rig.world,
                                                                    machine.pick.drop_tags)

@@ -129,6 +129,7 @@ def test_carrier_delivers_turns_green_and_leaves_after_the_arm_is_done():
 def test_replayed_green_does_not_start_twice():
     uri = cell()
     world, m, link = sim_arm(uri, empty=False)
+    link.bus._queue.put(("presence", "operator", "op-1", True))  # an operator is present
     green = encode(1, "op-1", {"color": "green"})
     raw(link.bus, "semaphore", green)
     drive(world, m, link, lambda: m.state == "waiting" and m.steps > 5)
@@ -172,6 +173,7 @@ def test_stop_command_stops_the_machine():
     uri = cell()
     world, m, link = sim_arm(uri)
     with open_bus(uri, role="operator") as op:
+        op.announce()
         op.publish("commands", {"cmd": "stop", "reason": "e-stop"})
         op.publish("commands", {"cmd": "dance"})  # unknown: ignored
         link.pump()

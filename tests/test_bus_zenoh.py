@@ -16,7 +16,9 @@ from pathlib import Path
 import pytest
 
 pytest.importorskip("zenoh", reason="eclipse-zenoh is not installed (pip install armsm[zenoh])")
-pytestmark = pytest.mark.slow  # several processes each: the quick subset leaves them out
+# several processes each: the quick subset leaves them out, and they run one at a time (one
+# xdist group), so that their timing does not depend on what else the machine runs meanwhile
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("zenoh-processes")]
 
 from armsm.bus import Message, open_bus  # noqa: E402
 
@@ -166,7 +168,8 @@ class Watch:
     """The test's own session: collects events, fails fast when a process died."""
 
     def __init__(self, uri: str, *alive: subprocess.Popen) -> None:
-        self.bus = open_bus(uri, role="test")
+        self.bus = open_bus(uri, role="operator")  # present as one: its green is taken
+        self.bus.announce()
         self.bus.subscribe("events", "semaphore")
         self.alive, self.events, self.colours = list(alive), [], []
 
@@ -248,19 +251,149 @@ def test_killed_arm_makes_the_carrier_turn_red_and_give_up(cell, procs):
     assert "arm-lost (arm " in err
 
 
-def test_seed_scenario_with_camera_arm_and_carrier_processes(cell, procs, tmp_path):
-    """The whole seed scenario in three processes, no person: a camera process locating the
-    table, an arm process planning from it (fake arm), a carrier that arrives (its bricks are
-    there: no deliver command), turns green, waits for the arm to finish and leaves."""
-    arm_uri, peer_uri = cell
+# -- topology: any start order, any process killed, one cell ----------------------------------
+ROLES = ("echo", "camera", "arm", "carrier")
+
+
+def node(uri: str, role: str, seconds: float) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, str(ROOT / "tests" / "busnode.py"), uri, role,
+                             str(seconds)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+
+
+def reports(p: subprocess.Popen) -> list[dict]:
+    """The reports of a finished node (see ``tests/busnode.py``)."""
+    out, err = p.communicate(timeout=30)
+    lines = [json.loads(x) for x in out.splitlines() if x.startswith("{")]
+    assert lines, f"exit {p.returncode}: {err[-2000:]}"
+    return lines
+
+
+def last_heard(p: subprocess.Popen) -> tuple[str, set[str]]:
+    """(sender, the senders it heard in its last second) of a finished node."""
+    last = reports(p)[-1]
+    return last["sender"], set(last["heard"])
+
+
+def test_every_start_order_forms_one_cell():
+    """All 24 orders of four processes, each order on its own cell (eight cells at a time),
+    started 0.3 s apart with the default topology: 2 s after the last of a cell's processes
+    is up (its first report), every one of them hears every other."""
+    import itertools
+
+    orders = list(itertools.permutations(ROLES))
+    split = []
+    for batch in range(0, len(orders), 8):
+        split += _start_in_order(orders[batch:batch + 8])
+    assert not split, "cells split:\n" + "\n".join(split)
+
+
+def _start_in_order(orders) -> list[str]:
+    cells = []
+    for order in orders:  # one cell per order
+        port = free_port()
+        cells.append((f"zenoh://o{port}?hub=tcp/127.0.0.1:{port}", order, []))
+    for step in range(len(ROLES)):
+        for uri, order, started in cells:
+            started.append(node(uri, order[step], 6.0))
+        time.sleep(0.3)
+    split = []
+    for _uri, order, started in cells:
+        got = [reports(p) for p in started]
+        check = max(r[0]["t"] for r in got) + 2.0
+        assert check < min(r[-1]["t"] for r in got), "too slow to start: nothing to check"
+        heard = {r[0]["sender"]: set([x for x in r if x["t"] <= check][-1]["heard"])
+                 for r in got}
+        for sender, others in heard.items():
+            if others != set(heard) - {sender}:
+                split.append(f"{'/'.join(order)}: {sender} hears {sorted(others)}")
+    return split
+
+
+def test_killing_and_restarting_each_process_in_turn_keeps_one_cell():
+    """Four processes; each in turn, the first (the hub's holder) included, is killed with
+    SIGKILL and started again: after each restart every process hears every other."""
+    port = free_port()
+    uri = f"zenoh://k{port}?hub=tcp/127.0.0.1:{port}"
+    live = {role: node(uri, role, 60) for role in ROLES}
+    time.sleep(1.5)
+    try:
+        for role in ROLES:
+            live[role].kill()
+            live[role].communicate(timeout=10)
+            live[role] = node(uri, role, 60)
+            time.sleep(2.0)
+            probe = node(uri, "probe", 1.5)  # a newcomer must join the same cell
+            sender, heard = last_heard(probe)
+            assert len(heard) == len(ROLES), f"after restarting {role}: {sorted(heard)}"
+    finally:
+        for p in live.values():
+            p.kill()
+            p.communicate(timeout=10)
+
+
+def test_seed_scenario_completes_whichever_process_starts_first(tmp_path):
+    """The README's three processes and an echo, each of the four first (four cells at once):
+    the arm places the three bricks, the carrier leaves, the echo saw it happen."""
     table = _table_file(tmp_path / "table.yaml")
-    arm = procs("pick", "--bus", arm_uri, "--hal", "fake://", "--perception", "bus",
-                "--require", "carrier", "--speed", "8", "--max-time", "600")
-    procs("camera", "--bus", peer_uri, "--camera",
-          f"recorded://{ROOT / 'fixtures/recorded/table'}?loop=1", "--table", str(table))
-    car = procs("carrier", "--bus", peer_uri, "--no-deliver", "--wait-arm", "20",
-                "--max-time", "60")
-    carrier = last_json(car, 65)
-    summary = last_json(arm, 20)
-    assert carrier["phase"] == "gone" and carrier["bricks"] is None, carrier
-    assert summary["placed"] == 3 and summary["state"] == "waiting", summary
+    recording = f"recorded://{ROOT / 'fixtures/recorded/table'}?loop=1"
+
+    def args(role: str, uri: str) -> list[str]:
+        return {"echo": ["bus", "echo", "events", "--bus", uri, "--timeout", "90"],
+                "camera": ["camera", "--bus", uri, "--camera", recording, "--table",
+                           str(table), "--fps", "10", "--max-time", "90"],
+                # speed 3: the arm's camera timeout (2 s of its virtual time) stays longer
+                # than the gaps between the camera's real-time frames (0.1 s)
+                "arm": ["pick", "--bus", uri, "--hal", "fake://", "--perception", "bus",
+                        "--require", "carrier", "--speed", "3", "--max-time", "600"],
+                "carrier": ["carrier", "--bus", uri, "--no-deliver", "--wait-arm", "60",
+                            "--max-time", "90"]}[role]
+
+    runs = []
+    for first in ROLES:
+        port = free_port()
+        uri = f"zenoh://s{port}?hub=tcp/127.0.0.1:{port}"
+        order = [first, *(r for r in ROLES if r != first)]
+        runs.append((order, {}))
+        for role in order:
+            runs[-1][1][role] = subprocess.Popen(
+                [sys.executable, "-m", "cli.main", *args(role, uri)], cwd=ROOT,
+                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                env={**os.environ, "PYTHONPATH": str(ROOT)})
+            time.sleep(0.3)
+    try:
+        for order, p in runs:
+            carrier = last_json(p["carrier"], 100)
+            summary = last_json(p["arm"], 30)
+            assert carrier["phase"] == "gone", (order, carrier)
+            assert summary["placed"] == 3 and summary["ok"], (order, summary)
+            for role in ("echo", "camera"):
+                p[role].kill()
+            echo = p["echo"].communicate(timeout=10)[0]
+            placed = [json.loads(x) for x in echo.splitlines()
+                      if '"placed"' in x and '"decision"' in x]
+            assert len(placed) == 3, (order, echo[-2000:])
+    finally:
+        for _order, p in runs:
+            for q in p.values():
+                if q.poll() is None:
+                    q.kill()
+                    q.communicate(timeout=10)
+
+
+def test_a_late_echo_prints_who_is_present_and_their_state(cell, procs):
+    uri, _ = cell
+    arm = procs("pick", "--bus", uri, "--max-time", "60", "--speed", "1")
+    end = time.monotonic() + 20
+    lines: list[dict] = []
+    while time.monotonic() < end and not any(x.get("recalled") for x in lines):
+        out = subprocess.run([sys.executable, "-m", "cli.main", "bus", "echo", "--bus", uri,
+                              "--timeout", "0.5"], cwd=ROOT, capture_output=True, text=True,
+                             timeout=30, env={**os.environ, "PYTHONPATH": str(ROOT)})
+        assert out.returncode == 0, out.stderr
+        lines = [json.loads(x) for x in out.stdout.splitlines()]
+    assert any(x.get("presence") == "arm" and x["alive"] for x in lines), lines
+    state = next(x for x in lines if x.get("recalled") and x["topic"] == "state")
+    assert state["body"]["state"] == "waiting"
+    assert state["body"]["why"] == "waiting for the semaphore (none received yet)"
+    assert arm.poll() is None  # still waiting

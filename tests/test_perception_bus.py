@@ -143,10 +143,10 @@ def test_a_machine_without_a_table_faults_on_a_camera_frame():
 def test_malformed_observations_are_dropped_by_the_feed(table, caplog):
     with open_bus(cell(), role="arm") as b:
         feed = DetectionFeed(b)
-        b._queue.put(("msg", "detections", encode(1, "cam-1", {
+        b._queue.put(("msg", "detections", encode(1, "camera-1", {
             "tags": [], "located": {"t": 0, "table_z_mm": -60, "size": [640, 480],
                                     "tags": [], "bricks": [{"x_mm": 1}]}})))
-        b._queue.put(("msg", "detections", encode(2, "cam-1", {
+        b._queue.put(("msg", "detections", encode(2, "camera-1", {
             "tags": [], "located": {"t": 0, "table_z_mm": -60, "size": [640, 480],
                                     "tags": [], "bricks": []}})))
         feed.update()
@@ -166,6 +166,7 @@ def test_camera_gone_while_executing_pauses_after_the_motion_and_back_resumes(ta
     cam = hal.open_camera(f"recorded://{TABLE}?loop=1")
     perception = camera_perception(table)
     op = open_bus(uri, role="operator")
+    op.announce()
     cbus = [open_bus(uri, role="camera")]
     cbus[0].announce()
 
@@ -262,7 +263,9 @@ def test_cli_camera_publishes_located_observations(table_file):
         assert json.loads(res.stdout.strip().splitlines()[-1])["frames"] == 3
         feed.update()
         got = feed.take()
-    assert len(got) == 3 and feed.received == 3
+    # latest wins: of one camera's three frames the newest is handed over, with its age
+    assert len(got) == 1 and feed.received == 3 and feed.replaced == 2
+    assert 0 <= got[0].age_s < 30
     assert sorted(b.color for b in got[-1].bricks) == ["black", "red", "white"]
     assert [t.id for t in got[-1].tags] and got[-1].table_z_mm == pytest.approx(-60.0)
 
@@ -288,7 +291,7 @@ def test_a_consumer_of_observations_is_told_once_that_none_come(caplog):
         feed = DetectionFeed(b)
         feed.take()
         for seq in (1, 2, 3):
-            b._queue.put(("msg", "detections", encode(seq, "cam-1", {"tags": []})))
+            b._queue.put(("msg", "detections", encode(seq, "camera-1", {"tags": []})))
         with caplog.at_level(logging.WARNING, "armsm.bus"):
             feed.update()
         assert caplog.text.count("carry no located objects") == 1 and feed.unlocated == 3

@@ -28,16 +28,21 @@ Key expressions, all under one cell name (letters, digits, ``-``, ``_``)::
                                "located": {"t": s, "table_z_mm", "size": [w, h] px,
                                  "tags": [{"kind", "id", "x_mm", "y_mm", "z_mm", "yaw_deg"
                                            (null: unknown), "u", "v"}],
-                                 "bricks": [{"kind", "color", "x_mm", ... "v"}]}}
+                                 "bricks": [{"kind", "color", "x_mm", ... "v"}]},
                                (``located``: arm frame, only from a camera process with a
-                               table calibration; ``armsm.perceive.Observation``)
+                               table calibration; ``armsm.perceive.Observation``),
+                               "latency_s": s (the camera's processing time)}
     armsm/<cell>/state        {"state": str, "summary": {...}, "semaphore": str,
-                               "missing": [role, ...]}
+                               "missing": [role, ...], "why": str (why it is not moving;
+                               "" while it works), "last_semaphore": {"color", "sender",
+                               "seq"} | null}
     armsm/<cell>/events       an Event.as_dict(): {"time" s, "kind", "from", "to",
                                "trigger", "reason", "data"}
     armsm/<cell>/commands     {"cmd": "deliver", "bricks": [{"color", "x_mm", "y_mm",
                                "yaw_deg"}]} | {"cmd": "stop", "reason": str}
     armsm/<cell>/alive/<role>/<sender>   liveliness (zenoh tokens; in-process: presence)
+    armsm/<cell>/retained/<sender>/<topic>  each sender's last semaphore and state, answered
+                               to a late joiner's ``Bus.recall()`` (zenoh queryables)
 
 Every payload is one JSON object, version 1::
 
@@ -71,11 +76,25 @@ log = logging.getLogger("armsm.bus")
 
 VERSION = 1
 TOPICS = ("semaphore", "detections", "state", "events", "commands")
+#: topics whose last message every sender keeps for late joiners (``Bus.recall``)
+RETAINED = ("semaphore", "state")
 _CELL = re.compile(r"^[A-Za-z0-9_-]+$")
 
 
 class BusError(ValueError):
     """A bus URI or option is wrong, or a backend cannot be used."""
+
+
+def check_name(name: str) -> bool:
+    """Whether ``name`` may name a cell or a role (letters, digits, ``-``, ``_``)."""
+    return isinstance(name, str) and bool(_CELL.match(name))
+
+
+def check_cell(cell: str) -> str:
+    """``cell`` if it is a cell name (letters, digits, ``-``, ``_``), else ``BusError``."""
+    if not check_name(cell):
+        raise BusError(f"bad cell name {cell!r}: use letters, digits, '-' and '_'")
+    return cell
 
 
 @dataclass(frozen=True)
@@ -155,9 +174,7 @@ class Bus:
     """
 
     def __init__(self, cell: str, sender: str | None = None, role: str = "node") -> None:
-        if not _CELL.match(cell or ""):
-            raise BusError(f"bad cell name {cell!r}: use letters, digits, '-' and '_'")
-        self.cell, self.role = cell, role
+        self.cell, self.role = check_cell(cell), role
         self.sender = sender or new_sender(role)
         self._seq = 0
         self._queue: queue.Queue = queue.Queue()
@@ -167,14 +184,36 @@ class Bus:
         self._watching = False
         self.closed = False
         self.dropped = 0  #: messages dropped (malformed, other version, duplicate or late)
+        self._retained: dict[str, str] = {}  # topic -> the last payload sent (RETAINED)
 
     # -- sending --------------------------------------------------------------------------------
     def publish(self, topic: str, body: dict) -> int:
         """Send ``body`` on ``topic``; returns its ``seq``."""
         _check_topic(topic)
         self._seq += 1
-        self._put(topic, encode(self._seq, self.sender, body))
+        payload = encode(self._seq, self.sender, body)
+        if topic in RETAINED:
+            if not self._retained:
+                self._serve()
+            self._retained[topic] = payload
+        self._put(topic, payload)
         return self._seq
+
+    def recall(self, topics: tuple[str, ...] = RETAINED, timeout: float = 1.0) -> list[Message]:
+        """The last message each peer sent on each of ``topics`` (of ``RETAINED``), asked of
+        the peers present now (a late joiner learns the current state and semaphore), oldest
+        first; ``timeout``: how long to wait for the answers (s). They pass the same checks
+        as ``poll``'s (a later duplicate of one is dropped there)."""
+        for topic in topics:
+            if topic not in RETAINED:
+                raise BusError(f"{topic!r} is not retained; retained topics: "
+                               f"{', '.join(RETAINED)}")
+        out = []
+        for topic, payload in self._query(tuple(topics), timeout):
+            got = self._accept(("msg", topic, payload))
+            if isinstance(got, Message):
+                out.append(got)
+        return sorted(out, key=lambda m: m.t)
 
     def subscribe(self, *topics: str) -> None:
         """Receive these topics (``"*"``: all of ``TOPICS``) through ``poll``."""
@@ -273,6 +312,14 @@ class Bus:
     def _close(self) -> None:
         raise NotImplementedError
 
+    def _serve(self) -> None:
+        """Start answering recalls of ``self._retained`` (called before the first one)."""
+        raise NotImplementedError
+
+    def _query(self, topics: tuple[str, ...], timeout: float) -> list[tuple[str, str]]:
+        """(topic, payload) of the other peers' retained messages on ``topics``."""
+        raise NotImplementedError
+
 
 def _check_topic(topic: str) -> None:
     if topic not in TOPICS:
@@ -306,5 +353,5 @@ def open_bus(uri: str, *, role: str = "node", sender: str | None = None) -> Bus:
     return ZenohBus(cell, sender, role, opts)
 
 
-__all__ = ["TOPICS", "VERSION", "Bus", "BusError", "Message", "Presence", "decode", "encode",
-           "key", "new_sender", "open_bus", "parse_uri"]
+__all__ = ["RETAINED", "TOPICS", "VERSION", "Bus", "BusError", "Message", "Presence", "decode",
+           "check_cell", "check_name", "encode", "key", "new_sender", "open_bus", "parse_uri"]

@@ -10,6 +10,7 @@ is what an arm process with ``--perception bus`` plans from. It has one working 
 
 from __future__ import annotations
 
+import time
 from typing import Any, ClassVar
 
 from armsm.bus import Bus
@@ -45,11 +46,14 @@ class CameraNode(MachineBase):
         f = self.frame
         if f is None:
             return
+        t0 = time.perf_counter()
         if self.perception is not None:
             obs = self.perception.observe(f)
-            publish_detections(self.bus, self.perception.last_result, obs)
+            publish_detections(self.bus, self.perception.last_result, obs,
+                               latency_s=time.perf_counter() - t0)
         else:
-            publish_detections(self.bus, self.vision.step(f.image, f.timestamp))
+            publish_detections(self.bus, self.vision.step(f.image, f.timestamp),
+                               latency_s=time.perf_counter() - t0)
         self.frames += 1
 
     def summary(self) -> dict[str, Any]:

@@ -63,6 +63,14 @@ class InprocBus(Bus):
         for role, sender in now:
             self._queue.put(("presence", role, sender, True))
 
+    def _serve(self) -> None:
+        pass  # _query reads the other buses' _retained
+
+    def _query(self, topics: tuple[str, ...], timeout: float) -> list[tuple[str, str]]:
+        with _LOCK:
+            others = [b for b in self._hub.buses if b is not self]
+        return [(t, b._retained[t]) for b in others for t in topics if t in b._retained]
+
     def _close(self) -> None:
         for role in list(self._roles):
             self.withdraw(role)

@@ -5,7 +5,7 @@ API: each ``pump()`` (once per loop iteration) drains the bus and
 
 * applies the semaphore — edge-triggered: a repeated colour does nothing; the effective colour
   is red while a required peer is missing (a role in ``require``, and the role of whoever sent
-  the last green), so when the carrier or a camera disappears the arm finishes its current
+  the last green unless an operator: a person's command does not stay), so when the carrier or a camera disappears the arm finishes its current
   motion and pauses (the reason is logged as a ``presence-lost`` decision), and it resumes when
   a peer of that role is back and the last semaphore is still green;
 * handles ``commands`` (``stop``; others go to the handlers in ``link.commands``, e.g.
@@ -32,8 +32,12 @@ from dataclasses import replace
 from typing import Any
 
 from armsm.bus import Bus, Message, Presence
+from armsm.bus.security import AllowList
 
 log = logging.getLogger("armsm.bus")
+
+#: roles whose green does not make them required (they send a command and go)
+STAYS_NOT = ("operator",)
 
 
 class MachineLink:
@@ -50,7 +54,13 @@ class MachineLink:
         self.green_sender: str | None = None
         self.peers: dict[str, str] = {}  #: sender -> role of the peers present now
         self.pause_reason = ""
+        #: the last semaphore received: {"color", "sender", "seq"} (None: none yet)
+        self.last_semaphore: dict | None = None
+        self.why = ""  #: why the machine is not moving now ("" when it is; see ``waiting_why``)
+        self._told = ""  # the reason last given as a "why" decision
         self.commands: dict[str, Callable[[Message], None]] = {}
+        #: who may send semaphores and commands (``armsm.bus.security.SENDERS``)
+        self.allow = AllowList(machine)
         self.feed: DetectionFeed | None = None  #: gets the detections when set (``attach``)
         self._last_state_t = 0.0
         self._outbox: list[tuple[str, dict]] = []
@@ -59,7 +69,7 @@ class MachineLink:
         bus.announce(role)
         machine.on_transition(self._on_event)
         machine.on_decision(self._on_event)
-        self.publish_state()
+        self._explain()
         self.flush()
 
     # -- the loop ------------------------------------------------------------------------------
@@ -78,6 +88,7 @@ class MachineLink:
             elif item.topic == "detections" and self.feed is not None:
                 self.feed.accept(item)
         self._apply()
+        self._explain()
         if time.time() - self._last_state_t >= self.state_period_s:
             self.publish_state()
         self.flush()
@@ -90,27 +101,67 @@ class MachineLink:
             self.bus.publish(topic, body)
 
     def missing(self) -> list[str]:
-        """Required roles with no peer present now."""
+        """Required roles with no peer present now: those of ``require`` and the role of the
+        last green's sender (a carrier that turned it green must stay while the arm works;
+        an operator's green, a command that ends, needs nobody to stay)."""
         need = set(self.require)
-        if self.green_role is not None:
+        if self.green_role is not None and self.green_role not in STAYS_NOT:
             need.add(self.green_role)
         have = set(self.peers.values())
         return sorted(need - have)
 
+    def waiting_why(self) -> str:
+        """Why the machine is not moving now, in words ("" while it works): the semaphore it
+        waits for (and who turned it red), the roles a green waits for, why it is paused,
+        stale observations."""
+        m, last = self.machine, self.last_semaphore
+        state = m.state
+        if state == "waiting":
+            if self.wanted == "green" and self.missing():
+                return (f"green from {self.green_sender}, waiting for "
+                        f"{', '.join(self.missing())} (not present)")
+            if last is None:
+                return "waiting for the semaphore (none received yet)"
+            if last["color"] == "red":
+                return f"waiting for the semaphore: red from {last['sender']}"
+            return ""
+        if state == "paused":
+            return "paused: " + (self.pause_reason or (
+                f"semaphore red from {last['sender']}" if last else "semaphore red"))
+        stale = getattr(m, "stale_s", 0.0)
+        if stale:
+            return f"perceiving: observations stale ({stale:.2f} s old)"
+        return ""
+
+    def _explain(self) -> None:
+        """A ``why`` decision (logged, printed, published) whenever the reason changes."""
+        why = self.waiting_why()
+        if why != self._told:
+            self._told = why
+            if why:
+                self.machine.decide("why", why)
+            self.publish_state()
+
     def publish_state(self) -> None:
         """Queue the machine's state and summary (sent by ``flush``, ``pump``)."""
         self._last_state_t = time.time()
+        self.why = self.waiting_why()
         self._outbox.append(("state", {"state": self.machine.state,
                                        "summary": _plain(self.machine.summary()),
-                                       "semaphore": self.applied, "missing": self.missing()}))
+                                       "semaphore": self.applied, "missing": self.missing(),
+                                       "why": self.why,
+                                       "last_semaphore": self.last_semaphore}))
 
     # -- handlers ------------------------------------------------------------------------------
     def _semaphore(self, msg: Message) -> None:
+        if not self.allow.allows(msg, self.peers.get(msg.sender)):
+            return  # refused: not from a role that may (logged once per sender)
         color = msg.body.get("color")
         if color not in ("green", "red"):
             log.warning("bus: ignored a semaphore from %s: colour %r", msg.sender, color)
             return
         self.wanted = color
+        self.last_semaphore = {"color": color, "sender": msg.sender, "seq": msg.seq}
         if color == "green":
             self.green_sender = msg.sender
             self.green_role = self.peers.get(msg.sender)
@@ -143,6 +194,8 @@ class MachineLink:
         self.publish_state()
 
     def _command(self, msg: Message) -> None:
+        if not self.allow.allows(msg, self.peers.get(msg.sender)):
+            return  # refused: not from a role that may (logged once per sender)
         cmd = msg.body.get("cmd")
         if cmd == "stop":
             self.machine.stop(f"stop from {msg.sender}: {msg.body.get('reason', '')}".strip())
@@ -198,28 +251,40 @@ def detections_body(result: Any, observation: Any = None) -> dict:
     return body
 
 
-def publish_detections(bus: Bus, result: Any, observation: Any = None) -> int:
-    """Publish one camera step's detections (and its observation); returns the message's
-    seq."""
-    return bus.publish("detections", detections_body(result, observation))
+def publish_detections(bus: Bus, result: Any, observation: Any = None,
+                       latency_s: float | None = None) -> int:
+    """Publish one camera step's detections (and its observation); ``latency_s``: how long
+    the camera process took to make them (wall seconds, added to their age on the other side).
+    Returns the message's seq."""
+    body = detections_body(result, observation)
+    if latency_s is not None:
+        body["latency_s"] = round(float(latency_s), 6)
+    return bus.publish("detections", body)
 
 
 class DetectionFeed:
     """The consumer side: ``update()`` drains the bus and keeps the newest detections (older or
-    duplicated frames are dropped by the bus); ``latest`` is that body or None. The bodies'
-    observations (``located``) queue up for ``take()``, at most ``keep`` of them (the oldest
-    go first: a machine that fell behind acts on the newest frames); a malformed one is logged
-    and dropped (``rejected`` counts them)."""
+    duplicated frames are dropped by the bus); ``latest`` is that body or None, ``sender`` its
+    sender. Latest wins: of each camera's observations (``located``) only the newest is kept
+    until ``take()`` (at most ``keep`` cameras, the longest silent dropped first), so a machine
+    that fell behind, or a burst from many cameras, never queues stale frames; ``take()`` hands
+    each over once with its ``age_s``: the wall-clock time since its camera sent it (the
+    envelope's ``t``; clocks of other machines must be in step, e.g. NTP) plus the camera's own
+    processing time (``latency_s`` in the body). A malformed observation is logged and dropped
+    (``rejected`` counts them); ``replaced`` counts observations superseded before a take."""
 
-    def __init__(self, bus: Bus, link: MachineLink | None = None, keep: int = 30) -> None:
+    def __init__(self, bus: Bus, link: MachineLink | None = None, keep: int = 16) -> None:
         self.bus, self.link, self.keep = bus, link, keep
         self.latest: dict | None = None
         self.sender: str | None = None
         self.received = 0
         self.rejected = 0
+        self.replaced = 0
         self.unlocated = 0  #: bodies without ``located`` (pixels only)
-        self._pending: list = []
+        self._pending: dict[str, tuple[float, Any]] = {}  # sender -> (sent at, observation)
         self._taking = self._warned = False  # warn a consumer of observations, once
+        #: detections only from cameras (``armsm.bus.security.SENDERS``)
+        self.allow = AllowList(link.machine if link is not None else None)
         bus.subscribe("detections")
         if link is not None:  # the link drains the bus and hands detections over
             link.feed = self
@@ -233,7 +298,14 @@ class DetectionFeed:
         return self.latest
 
     def accept(self, msg: Message) -> None:
-        """Keep ``msg``'s body if it is a detections body."""
+        """Keep ``msg``'s body if it is a detections body from a camera: its role announced
+        as present (with a link; without one, that its sender id is a camera's,
+        ``camera-...``: as self-declared as presence on a bus without credentials). Others
+        are refused (``allow``; logged once per sender)."""
+        role = (self.link.peers.get(msg.sender) if self.link is not None
+                else msg.sender.partition("-")[0] or None)
+        if not self.allow.allows(msg, role):
+            return
         if not isinstance(msg.body.get("tags"), list):
             log.warning("bus: ignored detections from %s without tags", msg.sender)
             return
@@ -249,17 +321,28 @@ class DetectionFeed:
             from armsm.perceive import Observation, ObservationError
 
             try:
-                self._pending.append(Observation.from_dict(msg.body["located"]))
+                obs = Observation.from_dict(msg.body["located"])
             except ObservationError as exc:
                 self.rejected += 1
                 log.warning("bus: ignored detections from %s: %s", msg.sender, exc)
-            del self._pending[:-self.keep]
+                return
+            latency = msg.body.get("latency_s", 0.0)
+            latency = float(latency) if isinstance(latency, (int, float)) and \
+                0 <= latency < 3600 else 0.0
+            if self._pending.pop(msg.sender, None) is not None:
+                self.replaced += 1
+            self._pending[msg.sender] = (msg.t - latency, obs)
+            while len(self._pending) > self.keep:
+                self._pending.pop(next(iter(self._pending)))
 
     def take(self) -> list:
-        """The observations received since the last call, oldest first."""
+        """The newest observation of each camera received since the last call, oldest first,
+        each with its ``age_s`` now."""
         self._taking = True
-        out, self._pending = self._pending, []
-        return out
+        now = time.time()
+        out = sorted(self._pending.values(), key=lambda p: p[0])
+        self._pending = {}
+        return [replace(obs, age_s=max(0.0, now - sent)) for sent, obs in out]
 
 
 def _plain(value: Any) -> Any:

@@ -25,7 +25,7 @@ DEFAULT_HUB = "tcp/127.0.0.1:7447"
 #: topic -> (congestion control, priority) names of zenoh's enums; see the module docstring
 TOPIC_QOS = {"detections": ("DROP", "DATA")}
 CONTROL_QOS = ("BLOCK", "INTERACTIVE_HIGH")
-_OPTIONS = {"listen", "connect", "mode", "multicast", "hub"}
+_OPTIONS = {"listen", "connect", "mode", "multicast", "hub", "tls"}
 #: retry a listen or connect that failed (port taken, nobody there yet) every 0.1-0.5 s, forever
 _RETRY = '{"period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 1.5}'
 
@@ -73,14 +73,29 @@ def topology(opts: dict[str, list[str]]) -> tuple[str, list[str], list[str]]:
         listen, connect = [h, "tcp/127.0.0.1:0"], [h]
     if mode == "client":
         listen = []
+    if "tls" in opts:  # the same arrangement over mutual TLS (armsm.bus.security)
+        from armsm.bus.security import tls_endpoints
+
+        listen, connect = tls_endpoints(listen), tls_endpoints(connect)
     return mode, listen, connect
 
 
-def zenoh_config(opts: dict[str, list[str]]) -> Any:
-    """A ``zenoh.Config`` from bus URI options (see ``armsm.bus`` and ``topology``)."""
+def zenoh_config(opts: dict[str, list[str]], role: str = "node", cell: str | None = None
+                 ) -> Any:
+    """A ``zenoh.Config`` from bus URI options (see ``armsm.bus`` and ``topology``); with
+    ``tls=DIR``, ``role``'s credentials in DIR (checked first: ``BusError`` naming the file)
+    and the cell's access control (``armsm.bus.security``)."""
     mode, listen, connect = topology(opts)
     zenoh = _zenoh()
     conf = zenoh.Config()
+    if "tls" in opts:
+        from armsm.bus.security import access_control, check_credentials, tls_config
+
+        if cell is None:
+            raise BusError("tls= needs the cell's name (for its access control)")
+        creds = check_credentials((opts["tls"] or [""])[-1], role, cell)
+        conf.insert_json5("transport/link/tls", json.dumps(tls_config(creds)))
+        conf.insert_json5("access_control", json.dumps(access_control(cell)))
     conf.insert_json5("mode", json.dumps(mode))
     conf.insert_json5("listen/endpoints", json.dumps(listen))
     conf.insert_json5("listen/exit_on_failure", "false")  # the hub's port taken: retry it
@@ -95,6 +110,16 @@ def zenoh_config(opts: dict[str, list[str]]) -> Any:
     conf.insert_json5("scouting/gossip/enabled", "true")
     conf.insert_json5("scouting/gossip/autoconnect", '{"peer": ["router", "peer"]}')
     return conf
+
+
+def open_router(listen: list[str]) -> Any:
+    """A zenoh router session listening on ``listen`` (close it to stop); ``BusError`` when
+    it cannot start (a port taken, a bad endpoint)."""
+    zenoh = _zenoh()
+    try:
+        return zenoh.open(router_config(listen))
+    except zenoh.ZError as exc:
+        raise BusError(f"cannot start the zenoh router on {', '.join(listen)}: {exc}") from None
 
 
 def router_config(listen: list[str]) -> Any:
@@ -117,7 +142,7 @@ class ZenohBus(Bus):
         zenoh = _zenoh()
         self._kind = zenoh.SampleKind
         try:
-            self.session = zenoh.open(zenoh_config(opts or {}))
+            self.session = zenoh.open(zenoh_config(opts or {}, role, cell))
         except zenoh.ZError as exc:
             raise BusError(f"cannot open the zenoh session: {exc}") from None
         self._pubs: dict[str, Any] = {}
@@ -164,6 +189,29 @@ class ZenohBus(Bus):
 
         self._subs.append(self.session.liveliness().declare_subscriber(
             f"{key(self.cell, 'alive')}/**", on_token, history=True))
+
+    def _retained_key(self) -> str:
+        return f"{key(self.cell, 'retained')}/{self.sender}"
+
+    def _serve(self) -> None:
+        retained, mine = self._retained, self._retained_key()
+
+        def on_query(query: Any) -> None:  # zenoh's thread: reads a dict, answers
+            for topic, payload in list(retained.items()):
+                query.reply(f"{mine}/{topic}", payload)
+
+        self._subs.append(self.session.declare_queryable(f"{mine}/*", on_query))
+
+    def _query(self, topics: tuple[str, ...], timeout: float) -> list[tuple[str, str]]:
+        out = []
+        for reply in self.session.get(f"{key(self.cell, 'retained')}/**", timeout=timeout):
+            ok = getattr(reply, "ok", None)
+            if ok is None:
+                continue
+            topic = str(ok.key_expr).rsplit("/", 1)[-1]
+            if topic in topics and not str(ok.key_expr).startswith(self._retained_key() + "/"):
+                out.append((topic, ok.payload.to_bytes()))
+        return out
 
     def _close(self) -> None:
         for role in list(self._tokens):
