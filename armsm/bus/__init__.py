@@ -15,7 +15,9 @@ operator. Two backends with one interface (``Bus``):
   discovery on and forwards between peers that cannot reach each other). Options: ``hub``,
   or ``listen`` and ``connect`` (endpoints, comma-separated or repeated) to lay it out
   yourself, ``mode`` (``peer``, default, or ``client``: through a router only), ``multicast``
-  (``1`` to enable multicast scouting; off by default). Nothing listens on another interface
+  (``1`` to enable multicast scouting; off by default), ``tls=DIR`` (the cell's credentials,
+  ``armsm bus keys``: every link mutual TLS and zenoh's access control by role; see
+  ``armsm.bus.security``). Nothing listens on another interface
   than loopback unless a ``connect`` endpoint is another machine or a ``listen`` endpoint
   says so.
 

@@ -5,9 +5,11 @@ API: each ``pump()`` (once per loop iteration) drains the bus and
 
 * applies the semaphore — edge-triggered: a repeated colour does nothing; the effective colour
   is red while a required peer is missing (a role in ``require``, and the role of whoever sent
-  the last green unless an operator: a person's command does not stay), so when the carrier or a camera disappears the arm finishes its current
-  motion and pauses (the reason is logged as a ``presence-lost`` decision), and it resumes when
-  a peer of that role is back and the last semaphore is still green;
+  the last green unless an operator: a person's command does not stay), so when the carrier or
+  a camera disappears the arm finishes its current motion and pauses (the reason is logged as
+  a ``presence-lost`` decision), and it resumes when a peer of that role is back and the last
+  semaphore is still green; a semaphore or command is taken only from a sender present under
+  a role allowed to send it (``armsm.bus.security``);
 * handles ``commands`` (``stop``; others go to the handlers in ``link.commands``, e.g.
   ``SimDock.handle`` for ``deliver``);
 * publishes every transition and decision on ``events`` and the ``state`` on each transition
