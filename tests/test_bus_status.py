@@ -135,3 +135,21 @@ def test_bus_semaphore_says_when_no_arm_listens():
     assert r.exit_code == 6 and "no arm is listening" in r.stderr
     r = invoke("bus", "semaphore", "green", "--bus", inproc_cell("nobody"), "--no-wait")
     assert r.exit_code == 0
+
+
+@pytest.mark.parametrize(("uri", "says"), [
+    ("zenoh://c?foo=1", "unknown zenoh bus option(s) foo"),
+    ("zenoh://c?hub=nonsense", "bad zenoh endpoint 'nonsense'"),
+    ("zenoh://c?hub=tcp/127.0.0.1:2&listen=tcp/127.0.0.1:1", "give hub= or listen=/connect="),
+    ("zenoh://c?mode=router", "mode must be peer or client"),
+    ("zenoh://bad.cell", "bad cell name"),
+])
+def test_a_bad_bus_uri_is_one_line_and_exit_1_before_joining(uri, says):
+    pytest.importorskip("zenoh")
+    from tests.helpers import invoke
+
+    for args in (("bus", "echo", "--bus", uri, "--timeout", "0.1"),
+                 ("pick", "--bus", uri, "--max-time", "1")):
+        r = invoke(*args)
+        assert r.exit_code == 1 and says in r.stderr, (args, r.output)
+        assert r.stderr.count("\n") == 1 and "Traceback" not in r.output
