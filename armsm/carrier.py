@@ -88,8 +88,7 @@ class Carrier:
                 self._message(item)
         waited = time.monotonic() - self._since
         if self.phase == "arm-lost":
-            if self.arms:
-                self.arm_state = None  # the state of the arm that is back, when it says it
+            if self.arms:  # its state: what it said since it appeared (``_arm_presence``)
                 self._go("arriving", "an arm is back")
             elif waited > self.wait_arm_s:
                 self._go("failed", f"{self.reason}; no arm back in {self.wait_arm_s:g} s")
@@ -118,6 +117,8 @@ class Carrier:
 
     def _arm_presence(self, p: Presence) -> None:
         if p.alive:
+            if self.phase == "arm-lost" and not self.arms:
+                self.arm_state = None  # the state of the arm that is back, when it says it
             self.arms.add(p.sender)
             return
         self.arms.discard(p.sender)

@@ -158,12 +158,12 @@ def _take(camera: Any, feed: Any, link: Any, wait_s: float) -> list:
     """Pump the link, then the items to step with: the camera's next frame, or every
     observation the feed received (oldest first; ``wait_s``: how long the bus may wait for
     one on a real clock), or ``[None]``."""
-    if link is not None:
-        link.pump(wait_s if feed is not None else 0.0)
+    if link is not None:  # wait for the bus only when the feed holds nothing yet
+        link.pump(wait_s if feed is not None and not feed.pending else 0.0)
     if feed is None:
         return [camera.read() if camera is not None else None]
     if link is None:  # a feed of its own drains the bus itself
-        feed.update(wait_s)
+        feed.update(0.0 if feed.pending else wait_s)
     return feed.take() or [None]
 
 

@@ -104,6 +104,8 @@ def test_stale_observations_are_not_planned_from(observations):
     old = [Observation(obs.t, obs.tags, obs.bricks, obs.table_z_mm, obs.size, age_s=1.5)]
 
     class Feed:  # stale observations, one a step (the run loop's feed interface)
+        pending = 1
+
         def update(self, timeout=0.0):
             return None
 

@@ -170,10 +170,13 @@ class MachineLink:
 
     def _presence(self, p: Presence) -> None:
         if p.alive:
+            new = p.sender not in self.peers
             self.peers[p.sender] = p.role
             if p.sender == self.green_sender:
                 self.green_role = p.role
             log.info("bus: %s %s is present", p.role, p.sender)
+            if new:
+                self.publish_state()  # a newcomer learns where the machine is at once
             return
         if self.peers.pop(p.sender, None) is None:
             return
@@ -336,6 +339,11 @@ class DetectionFeed:
             self._pending[msg.sender] = (msg.t - latency, obs)
             while len(self._pending) > self.keep:
                 self._pending.pop(next(iter(self._pending)))
+
+    @property
+    def pending(self) -> int:
+        """Observations waiting for ``take()`` (at most one per camera)."""
+        return len(self._pending)
 
     def take(self) -> list:
         """The newest observation of each camera received since the last call, oldest first,
