@@ -12,7 +12,6 @@ from __future__ import annotations
 import os
 
 import numpy as np
-import yaml
 
 from hal.atomic import write_text_atomic
 from hal.camerainfo import (
@@ -72,6 +71,8 @@ def camera_to_dict(cam: CameraModel) -> dict:
 def write_yaml_atomic(path: str | os.PathLike, doc: dict) -> None:
     """Write ``doc`` as YAML to ``path`` atomically (``hal.atomic``): the file is either the
     old one or the complete new one, never half-written."""
+    import yaml  # here: loading the calibration classes needs no YAML
+
     write_text_atomic(path, yaml.safe_dump(doc, sort_keys=False))
 
 

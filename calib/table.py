@@ -35,7 +35,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from calib.files import (
@@ -279,6 +278,8 @@ class ProjectiveCalibration(TableCalibration):
     def _undistort(self, pts: np.ndarray) -> np.ndarray:
         if self.camera is None:
             return pts
+        import cv2  # OpenCV where it is used: ``armsm graph`` loads this module, maps nothing
+
         k = self.camera.camera_matrix
         return cv2.undistortPoints(pts.reshape(-1, 1, 2), k, self.camera.distortion,
                                    P=k).reshape(-1, 2)
@@ -313,6 +314,8 @@ class ProjectiveCalibration(TableCalibration):
                 raise CalibrationError("points above the table need the camera intrinsics")
             q = np.hstack([p[:, :2], np.ones((len(p), 1))]) @ self.H.T
             return q[:, :2] / q[:, 2:3]
+        import cv2
+
         pc = (p - self.t_wc) @ self.R_wc
         uv, _ = cv2.projectPoints(pc.reshape(-1, 1, 3), np.zeros(3), np.zeros(3),
                                   self.camera.camera_matrix, self.camera.distortion)
@@ -411,6 +414,8 @@ def _all_visible(detections: Sequence, layout: Layout) -> dict[int, object]:
 
 def _projective(detections: Sequence, layout: Layout, image_size: tuple[int, int],
                 camera: CameraModel | None) -> ProjectiveCalibration:
+    import cv2
+
     seen = _all_visible(detections, layout)
     if len(seen) < 2:
         raise CalibrationError("the projective method needs at least 2 layout tags "

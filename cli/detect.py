@@ -9,18 +9,23 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import click
-import cv2
-import numpy as np
 
-from calib.files import load_camera
-from vision.detect import FAMILIES, DetectorConfig, TagDetection, TagDetector
+from vision.families import FAMILIES
+
+if TYPE_CHECKING:  # the detector, numpy and OpenCV load when a command detects
+    import numpy as np
+
+    from vision.detect import TagDetection
 
 
 def read_gray(path: str) -> np.ndarray:
     """Decode an image file to 8-bit grey (JPEG: the luma plane, like the C library's decoder)."""
+    import cv2
+    import numpy as np
+
     try:
         data = Path(path).read_bytes()
     except OSError as exc:
@@ -78,6 +83,11 @@ def detect(images: tuple[str, ...], as_json: bool, family: str, decimate: float,
            sharpening: float, no_refine_edges: bool, camera_file: str | None,
            tag_size_mm: float | None) -> None:
     """Detect AprilTags in IMAGE files (pixels: OpenCV pixel-centre convention; pose: mm)."""
+    import numpy as np
+
+    from calib.files import load_camera
+    from vision.detect import DetectorConfig, TagDetector
+
     if (camera_file is None) != (tag_size_mm is None):
         raise click.UsageError("--camera and --tag-size go together")
     camera = size = None

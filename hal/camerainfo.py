@@ -27,7 +27,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 CAMERA_FILE_VERSION = 1
 
@@ -97,6 +96,8 @@ def _matrix(doc: dict, key: str, rows: int | None, cols: int | None, path: str) 
 def read_yaml(path: str | os.PathLike) -> object:
     """The YAML document in ``path`` (safe loader); ``CalibrationFileError`` naming the file
     when it cannot be read or parsed."""
+    import yaml  # here: the camera model's users need no YAML until a file is read
+
     try:
         return yaml.safe_load(Path(path).read_text())
     except OSError as exc:

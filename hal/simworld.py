@@ -9,15 +9,28 @@ the world as it is at each frame and advances the shared clock by one frame peri
 ``frame = camera.read(); machine.step(frame)`` runs the whole system faster than real time.
 
 The arm itself is not drawn (an overhead camera would see it; perception here happens while it
-is out of the way). URIs: ``hal.open_arm("sim://SCENE.yaml")`` creates the world of that scene
-file (or returns its arm); ``hal.open_camera("sim://SCENE.yaml")`` then returns that world's
+is out of the way). Two things hide the truth the way a real cell does, for calibrating the camera
+with the arm (``armsm calibrate arm``): an **end-effector tag** (scene key ``effector_tag: {id,
+size_mm, offset_mm: [dx, dy, dz], yaw_deg}``, a tag printed on a card held face up by the gripper
+or on the suction cup), drawn at the arm's physical tool pose — its centre at the tool point plus
+the offset in the end effector's frame (x along the tool direction r, y 90° to its left, z up),
+its yaw ``r + yaw_deg``, at its own height — and **arm repeatability** (scene key
+``arm_repeatability_mm``, default 0; the Magician's spec is 0.2): every motion ends at a point
+drawn uniformly in a ball of that radius around its target, while ``pose()`` keeps reporting the
+commanded pose (the forward kinematics of the joint targets), as a real arm's does. The physical
+tool pose (``SimArm.tool_pose``) also decides what the gripper takes and where a carried brick
+is; ``SimWorld.detach_effector_tag()`` takes the card off.
+
+URIs: ``hal.open_arm("sim://SCENE.yaml")`` creates the world of that scene file (or returns its
+arm); ``hal.open_camera("sim://SCENE.yaml")`` then returns that world's
 camera (without an arm opened first it is the plain scene renderer of ``hal.simcam``).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import replace
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from hal.arm import Motion
@@ -31,6 +44,47 @@ GRIP_XY_MM = 8.0  #: the tool must be this close (horizontally) to a brick's cen
 GRIP_Z_MM = 12.0  #: and at most this far below the brick's top (and not above it)
 
 
+@dataclass(frozen=True)
+class EffectorTag:
+    """A tag fixed face up to the end effector: tag36h11 ``id``, black-square edge ``size_mm``,
+    its centre's offset from the tool point in the end effector's frame (``offset_mm``: x along
+    the tool direction r, y 90 degrees to its left, z up; mm) and its yaw relative to r
+    (``yaw_deg``, degrees, counter-clockwise seen from above)."""
+
+    id: int
+    size_mm: float = 30.0
+    offset_mm: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    yaw_deg: float = 0.0
+
+    def pose_at(self, x: float, y: float, z: float, r: float) -> tuple[float, float, float,
+                                                                     float]:
+        """(x, y, z, yaw) of the tag's centre (arm frame, mm, deg) for a tool at (x, y, z) with
+        rotation r (mm, deg)."""
+        dx, dy, dz = self.offset_mm
+        c, s = math.cos(math.radians(r)), math.sin(math.radians(r))
+        return x + c * dx - s * dy, y + s * dx + c * dy, z + dz, r + self.yaw_deg
+
+
+def effector_tag_from_dict(doc: object) -> EffectorTag:
+    """``{id, size_mm?, offset_mm?: [dx, dy, dz], yaw_deg?}`` (mm, deg) as an ``EffectorTag``;
+    ``ValueError`` naming what is wrong."""
+    if not isinstance(doc, dict) or "id" not in doc:
+        raise ValueError("effector_tag must be a mapping with an 'id'")
+    unknown = set(doc) - {"id", "size_mm", "offset_mm", "yaw_deg"}
+    if unknown:
+        raise ValueError(f"effector_tag: unknown key(s) {', '.join(sorted(unknown))} "
+                         "(allowed: id, offset_mm, size_mm, yaw_deg)")
+    off = doc.get("offset_mm", (0.0, 0.0, 0.0))
+    if not isinstance(off, Sequence) or len(off) != 3:
+        raise ValueError("effector_tag.offset_mm must be [dx, dy, dz] (mm)")
+    tag = EffectorTag(int(doc["id"]), float(doc.get("size_mm", 30.0)),
+                      tuple(float(v) for v in off), float(doc.get("yaw_deg", 0.0)))
+    if not (tag.size_mm > 0 and all(map(math.isfinite, (*tag.offset_mm, tag.yaw_deg,
+                                                        tag.size_mm)))):
+        raise ValueError("effector_tag: size_mm must be > 0 and every value finite")
+    return tag
+
+
 class SimArm(FakeArm):
     """The fake Magician with a gripper that carries bricks of ``world``'s scene."""
 
@@ -41,7 +95,49 @@ class SimArm(FakeArm):
     model = "sim-magician"
 
     def _tool_after_queue(self) -> tuple[float, ...]:
-        return self.kin.forward(self._planned())
+        """The physical tool pose once the queue has run: the planned joints' forward
+        kinematics plus the last queued motion's repeatability error."""
+        x, y, z, r = self.kin.forward(self._planned())
+        ex, ey, ez = self._error_of(self._index)
+        return x + ex, y + ey, z + ez, r
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        #: each motion's repeatability error (mm, arm frame), by queue index
+        self._errors: dict[int, tuple[float, float, float]] = {}
+
+    # -- repeatability (hidden from pose()) ---------------------------------------------------
+    def _error_of(self, index: int) -> tuple[float, float, float]:
+        return self._errors.get(index, (0.0, 0.0, 0.0))
+
+    def _enqueue(self, kind, joints, target, duration):
+        m = super()._enqueue(kind, joints, target, duration)
+        w = self.world
+        if w is not None and w.repeatability_mm > 0 and kind in ("move", "joints", "home"):
+            v = w.arm_rng.normal(size=3)  # a uniform point in the ball of that radius
+            scale = w.repeatability_mm * w.arm_rng.random() ** (1.0 / 3.0) / math.hypot(*v)
+            self._errors[m.index] = (float(v[0] * scale), float(v[1] * scale),
+                                     float(v[2] * scale))
+        else:  # a gripper or suction command: the arm stays where it is
+            self._errors[m.index] = self._error_of(m.index - 1)
+        return m
+
+    def tool_pose(self) -> tuple[float, float, float, float]:
+        """Where the tool physically is now (x, y, z mm, r deg): the forward kinematics of the
+        joints (interpolated during a motion), plus the repeatability error, which grows from the
+        previous motion's to this motion's as it runs. Nothing is recorded in ``commands``:
+        this is the simulator's truth, not an arm query."""
+        self._advance()
+        joints, err = self._joints, self._error_of(self._done_index)
+        if self._queue and self._queue[0].start is not None and not self._alarms:
+            job = self._queue[0]
+            joints = self._interp(job, self.clock.now())
+            f = 1.0 if job.duration <= 0 else min(1.0, max(
+                0.0, (self.clock.now() - job.start) / job.duration))
+            e0, e1 = self._error_of(job.motion.index - 1), self._error_of(job.motion.index)
+            err = tuple(a + (b - a) * f for a, b in zip(e0, e1))
+        x, y, z, r = self.kin.forward(joints)
+        return x + err[0], y + err[1], z + err[2], r
 
     def gripper(self, action: str) -> Motion:
         motion = super().gripper(action)
@@ -72,24 +168,35 @@ class SimArm(FakeArm):
         return x + c * ux - s * uy, y + s * ux + c * uy, r + dyaw
 
     def held_pose(self) -> tuple[float, float, float] | None:
-        """(x, y, yaw) of the held brick now, or None."""
+        """(x, y, yaw) of the held brick now (where the physical tool carries it), or None."""
         if self.held is None:
             return None
-        p = self.pose()
-        return self._carried(p.x, p.y, p.r)
+        x, y, _, r = self.tool_pose()
+        return self._carried(x, y, r)
 
 
 class SimWorld:
     """A scene, an overhead camera and an arm on one clock; see the module docstring."""
 
     def __init__(self, scene, camera, effects=None, *, fps: float = 30.0, seed: int = 0,
-                 arm_uri: str = "fake://", supersample: int = 1) -> None:
+                 arm_uri: str = "fake://", supersample: int = 1,
+                 effector_tag: EffectorTag | None = None,
+                 arm_repeatability_mm: float = 0.0) -> None:
         import numpy as np
 
         import hal
 
+        if not (math.isfinite(arm_repeatability_mm) and arm_repeatability_mm >= 0):
+            raise ValueError(f"arm_repeatability_mm must be a finite number >= 0, "
+                             f"got {arm_repeatability_mm!r}")
         self.scene, self.camera_model, self.effects = scene, camera, effects
         self.fps, self.supersample = fps, supersample
+        #: the tag on the end effector (None: none, or taken off with ``detach_effector_tag``)
+        self.effector_tag = effector_tag
+        #: radius (mm) of the ball around its target that each motion ends in
+        self.repeatability_mm = float(arm_repeatability_mm)
+        #: the repeatability errors' own random stream (the image noise's is ``rng``)
+        self.arm_rng = np.random.default_rng([seed, 1])
         self.clock = ManualClock()
         fake = hal.open_arm(arm_uri, clock=self.clock)
         self.arm = SimArm(clock=self.clock, kin=fake.kin, joint_speed_dps=fake.joint_speed_dps,
@@ -104,29 +211,57 @@ class SimWorld:
         bricks[i] = replace(bricks[i], x_mm=float(x), y_mm=float(y), yaw_deg=float(yaw))
         self.scene = replace(self.scene, bricks=bricks)
 
+    def detach_effector_tag(self) -> None:
+        """Take the card with the end-effector tag off the arm (a person does, after
+        calibrating): it is no longer drawn."""
+        self.effector_tag = None
+
+    def effector_tag_now(self):
+        """The end-effector tag where the physical tool holds it now, as a
+        ``vision.render.Tag`` at its own height, or None without one."""
+        if self.effector_tag is None:
+            return None
+        from vision.render import Tag
+
+        g = self.effector_tag
+        x, y, z, yaw = g.pose_at(*self.arm.tool_pose())
+        return Tag(g.id, x, y, yaw, g.size_mm, z_mm=z)
+
     def scene_now(self):
         """The scene as the camera sees it now: the held brick under the gripper (drawn standing
-        on the table there: the renderer has no bricks in the air)."""
+        on the table there: the renderer has no bricks in the air) and the end-effector tag."""
         held = self.arm.held_pose()
-        if held is None:
+        card = self.effector_tag_now()
+        if held is None and card is None:
             return self.scene
-        bricks = list(self.scene.bricks)
-        x, y, yaw = held
-        bricks[self.arm.held] = replace(bricks[self.arm.held], x_mm=x, y_mm=y, yaw_deg=yaw)
-        return replace(self.scene, bricks=bricks)
+        scene = self.scene
+        if held is not None:
+            bricks = list(scene.bricks)
+            x, y, yaw = held
+            bricks[self.arm.held] = replace(bricks[self.arm.held], x_mm=x, y_mm=y, yaw_deg=yaw)
+            scene = replace(scene, bricks=bricks)
+        if card is not None:
+            scene = replace(scene, tags=[*scene.tags, card])
+        return scene
 
 
 class WorldFrame:
-    """A ``CameraFrame`` look-alike whose image is rendered only when first used (the machine
-    looks at frames only while it perceives; the truth is cheap and always there)."""
+    """A ``CameraFrame`` look-alike whose image and truth are made only when first used (the
+    machines look at frames only while they perceive)."""
 
     def __init__(self, world: SimWorld, scene, timestamp: float, index: int) -> None:
-        from vision.render import truth_for
-
         self._world, self._scene = world, scene
         self.timestamp, self.index, self.depth = timestamp, index, None
-        self.truth = truth_for(scene, world.camera_model)
-        self._image = None
+        self._image = self._truth = None
+
+    @property
+    def truth(self) -> dict:
+        """The frame's exact ground truth (``vision.render.truth_for``), made on first use."""
+        if self._truth is None:
+            from vision.render import truth_for
+
+            self._truth = truth_for(self._scene, self._world.camera_model)
+        return self._truth
 
     @property
     def image(self):
@@ -163,12 +298,20 @@ _WORLDS: dict[str, SimWorld] = {}
 
 
 def world_from_file(path: str | Path, **overrides) -> SimWorld:
-    """A world from a scene file (see ``hal.simcam``); the camera there is the overhead one."""
+    """A world from a scene file (see ``hal.simcam``); the camera there is the overhead one.
+    Two more keys are the world's: ``effector_tag`` (``effector_tag_from_dict``) and
+    ``arm_repeatability_mm`` (see the module docstring)."""
     from hal.simcam import load_scene_file
     from vision.render import camera_from_dict, effects_from_dict, scene_from_dict
 
     doc = load_scene_file(path)
-    opts = {"fps": float(doc.get("fps", 30.0)), "seed": int(doc.get("seed", 0))}
+    opts = {"fps": float(doc.get("fps", 30.0)), "seed": int(doc.get("seed", 0)),
+            "arm_repeatability_mm": float(doc.get("arm_repeatability_mm", 0.0))}
+    if doc.get("effector_tag") is not None:
+        try:
+            opts["effector_tag"] = effector_tag_from_dict(doc["effector_tag"])
+        except (TypeError, ValueError) as exc:
+            raise UriError(f"scene file {str(path)!r}: {exc}") from None
     opts.update(overrides)
     return SimWorld(scene_from_dict(doc), camera_from_dict(doc["camera"]),
                     effects_from_dict(doc.get("effects")), **opts)

@@ -56,7 +56,6 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-import cv2
 import numpy as np
 
 #: Format version written by :func:`config_to_dict` and accepted by :func:`config_from_dict`.
@@ -293,6 +292,8 @@ def tag_exclusion_polygon(corners: Any, border_cells: float = 1.0) -> np.ndarray
         raise ValueError(f"tag corners must be 4 finite (u, v) points, got shape {c.shape}")
     if not math.isfinite(border_cells) or border_cells < 0:
         raise ValueError(f"border_cells must be >= 0, got {border_cells!r}")
+    import cv2  # OpenCV where it is used: ``armsm graph`` loads BrickConfig, not the detector
+
     if abs(cv2.contourArea(c.astype(np.float32))) < 1e-6:
         raise ValueError("tag corners are degenerate (zero area)")
     unit = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]], np.float64)  # BL BR TR TL (y up)
@@ -325,6 +326,8 @@ def _check_image(image: Any) -> np.ndarray:
 
 
 def _exclusion_mask(shape: tuple[int, int], polygons: Sequence[Any], margin: int) -> np.ndarray:
+    import cv2
+
     mask = np.zeros(shape, np.uint8)
     if not polygons:
         return mask
@@ -338,11 +341,15 @@ def _exclusion_mask(shape: tuple[int, int], polygons: Sequence[Any], margin: int
 
 
 def _kernel(n: int) -> np.ndarray | None:
+    import cv2
+
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (n, n)) if n > 1 else None
 
 
 def _oriented_box(rect: tuple) -> tuple[np.ndarray, float, float, float]:
     """Corners in this module's order, long side, short side (pixel extent), angle [0, 180)."""
+    import cv2
+
     (cu, cv), (w, h), _ = rect
     pts = cv2.boxPoints(rect).astype(np.float64)
     e1, e2 = pts[1] - pts[0], pts[3] - pts[0]
@@ -376,6 +383,8 @@ def detect_bricks(image_bgr: np.ndarray, config: BrickConfig | None = None,
     directly covers only its black square, leaving the white border to look like a white brick.
     Raises ValueError for a non-array, non-uint8, empty or non-BGR image.
     """
+    import cv2
+
     cfg = config or default_config()
     img = _check_image(image_bgr)
     height, width = img.shape[:2]

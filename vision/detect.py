@@ -31,21 +31,12 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
-import cv2
 import numpy as np
-from dt_apriltags import Detector
 
-#: Tag families the bundled C library knows (one per detector).
-FAMILIES = (
-    "tag16h5",
-    "tag25h9",
-    "tag36h11",
-    "tagCircle21h7",
-    "tagCircle49h12",
-    "tagCustom48h12",
-    "tagStandard41h12",
-    "tagStandard52h13",
-)
+from vision.families import FAMILIES
+
+# OpenCV and the C library (dt_apriltags) are imported where they are used: the configuration
+# and result classes here are loaded by commands that detect nothing (``armsm graph``).
 
 #: The C library puts pixel centres at +0.5; OpenCV (and this project) at 0.
 _LIB_OFFSET = 0.5
@@ -167,6 +158,8 @@ class _Native:
     """One C detector, destroyed in the right order (detector first, then its family)."""
 
     def __init__(self, settings: DetectorConfig) -> None:
+        from dt_apriltags import Detector
+
         self.lock = threading.Lock()
         det = Detector(
             families=settings.family,
@@ -246,6 +239,8 @@ def as_gray(image: Any) -> np.ndarray:
     if image.ndim == 2:
         return np.ascontiguousarray(image)
     if image.ndim == 3 and image.shape[2] == 3:
+        import cv2
+
         return cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_BGR2GRAY)
     raise ValueError(
         f"image must be 2-D grey (H, W) or 3-channel BGR (H, W, 3), got shape {image.shape}"

@@ -53,7 +53,6 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-import cv2
 import numpy as np
 
 from vision.depth import DepthReading, depth_at
@@ -217,6 +216,8 @@ def _gray(image: np.ndarray) -> np.ndarray:
     """2-D uint8 grey from grey or BGR (already checked)."""
     if image.ndim == 2:
         return image
+    import cv2  # here, not at the top: ``armsm graph`` loads this module's configuration
+
     return cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_BGR2GRAY)
 
 
