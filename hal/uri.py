@@ -23,6 +23,7 @@ An unknown scheme's ``UriError`` lists every known one (``backends(kind)`` retur
 from __future__ import annotations
 
 import importlib
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from urllib.parse import parse_qsl
@@ -40,16 +41,19 @@ class DeviceUri:
     options: dict[str, str] = field(default_factory=dict)
 
     def pop_options(self, spec: dict[str, Callable[[str], object]]) -> tuple[dict, dict[str, str]]:
-        """Convert the options named in ``spec`` (key -> converter); return them and the rest."""
+        """Convert the options named in ``spec`` (key -> converter); return them and the rest.
+        A number that is not finite (``nan``, ``inf``) is refused whatever the option."""
         known: dict = {}
         rest: dict[str, str] = {}
         for key, value in self.options.items():
             if key in spec:
                 try:
                     known[key] = spec[key](value)
-                except (TypeError, ValueError) as exc:
+                except (TypeError, ValueError, OverflowError) as exc:
                     msg = f"{self.raw}: option {key}={value!r} is invalid ({exc})"
                     raise UriError(msg) from None
+                if isinstance(known[key], float) and not math.isfinite(known[key]):
+                    raise UriError(f"{self.raw}: option {key}={value!r} is not a finite number")
             else:
                 rest[key] = value
         return known, rest

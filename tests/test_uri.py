@@ -110,3 +110,12 @@ def test_import_hal_stays_cheap_and_backends_load_on_first_use():
     assert before == []
     assert "hal.fake" in after and "serial" not in after and "cv2" not in after
     assert "importlib.metadata" not in after  # built-ins never look for plugins
+
+
+@pytest.mark.parametrize("uri", ["dobot+udp://127.0.0.1:1?timeout=inf", "fake://?dwell=nan",
+                                 "fake://?speed=1e999", "dobot+udp://127.0.0.1:1?dwell=-inf"])
+def test_an_option_that_is_not_a_finite_number_is_refused_by_name(uri):
+    """``?timeout=inf`` would never time out, ``?dwell=inf`` never finish a grip: refused
+    before anything opens."""
+    with pytest.raises(hal.UriError, match="is not a finite number"):
+        hal.open_arm(uri)
