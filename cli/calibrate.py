@@ -203,9 +203,9 @@ def arm(hal_uri: str, camera_uri: str, intrinsics_path: str, output: str, height
         camera = hal.open_camera(camera_uri)
         try:
             click.echo(f"visiting up to {len(cfg.planned())} poses", err=True)
-            machine, result = run_arm_calibration(robot, camera, cfg, on_pose=progress)
-            for name, why in machine.skipped:
-                click.echo(f"skipped {name}: {why}", err=True)
+            machine, result = run_arm_calibration(
+                robot, camera, cfg, on_pose=progress,
+                on_skip=lambda pose, why: click.echo(f"skipped {pose}: {why}", err=True))
             code = exit_for(result, "calibrate arm")
             if code:
                 click.echo(f"armsm: calibrate arm: nothing written to {output}", err=True)
