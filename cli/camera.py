@@ -30,9 +30,6 @@ from cli.bus import DEFAULT_BUS
 def camera(uri: str, camera_uri: str, table_path: str | None, config_path: str | None,
            fps: float, count: int, max_time: float) -> None:
     """Publish what the camera sees on the bus, announced as role "camera"."""
-    from vision.tracks import kalman_filter_class, preload_filterpy
-
-    preload_filterpy()  # filterpy's import overlaps opening the camera and the bus
     import hal
     from armsm.bus import open_bus
     from armsm.bus.camera import CameraNode
@@ -49,7 +46,6 @@ def camera(uri: str, camera_uri: str, table_path: str | None, config_path: str |
         with open_bus(uri, role="camera") as b:
             node = CameraNode(b, config, table)
             click.echo(f"camera: publishing {camera_uri} on {uri}", err=True)
-            kalman_filter_class()  # the import done before the run loop's first frame
             result = run(node, cam, until=(lambda n: n.frames >= count) if count else None,
                          max_time=max_time or None, rate=fps, stop_when_no_frame=True)
     finally:

@@ -73,10 +73,6 @@ def pick(hal_uri: str | None, camera_uri: str | None, table_path: str | None,
          require: tuple[str, ...], speed: float, empty_table: bool, perception: str,
          fps: float) -> None:
     """Carry each brick to the drop-off tag of its colour once the semaphore is green."""
-    from vision.tracks import kalman_filter_class, preload_filterpy
-
-    if perception == "camera":  # this process tracks: filterpy's import overlaps the set-up
-        preload_filterpy()
     from armsm.config import load_pick_config
     from armsm.core import EventLog
     from armsm.pick import PickAndPlace
@@ -115,8 +111,6 @@ def pick(hal_uri: str | None, camera_uri: str | None, table_path: str | None,
         elif rig.world is not None:
             click.echo("waiting for the semaphore (use --go to start)", err=True)
         paced = link is not None and is_virtual(rig.arm.clock)
-        if perception == "camera":
-            kalman_filter_class()  # the import done before the run loop's first frame
         result = run(machine, rig.camera, feed=feed, link=link, until="cycle",
                      max_time=max_time, fps=fps, speed=speed if paced else None,
                      on_step=report.on_step)

@@ -54,9 +54,6 @@ def track(hal_uri: str | None, camera_uri: str | None, config_path: str | None,
           log_path: str | None, frames_dir: str | None, max_time: float,
           block: tuple[float, float], fps: float) -> None:
     """Follow a tag until centred and still, grasp it, place it and return (one cycle)."""
-    from vision.tracks import kalman_filter_class, preload_filterpy
-
-    preload_filterpy()  # filterpy's import overlaps the set-up below
     import hal
     from armsm.core import EventLog
     from armsm.run import run
@@ -81,7 +78,6 @@ def track(hal_uri: str | None, camera_uri: str | None, config_path: str | None,
         machine = TrackAndGrasp(arm, config, clock=arm.clock, log=EventLog(sink))
         report = RunReporter(machine, _status_text, frames_dir=frames_dir, annotate=_annotate)
         machine.go()
-        kalman_filter_class()  # the import done before the run loop's first frame
         result = run(machine, camera, until="cycle", max_time=max_time, fps=fps,
                      on_step=report.on_step)
         report.close(machine)

@@ -38,7 +38,6 @@ track (new serial) starts at the latest measurement.
 from __future__ import annotations
 
 import math
-import threading
 from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any
@@ -48,45 +47,13 @@ import numpy as np
 H = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]])
 
 
-# filterpy is imported when the first track is made, not with this module: every path into
-# ``filterpy.kalman`` (``filterpy.kalman.kalman_filter`` too) first runs filterpy/__init__.py,
-# which imports all of filterpy, ``filterpy.stats`` and with it scipy.stats (about 1 s on two
-# cores; filterpy 1.4.5 and 2.0.0 alike), and kalman_filter.py imports filterpy.stats itself.
-# Commands that only load the configuration (``armsm graph``) never pay it; processes that
-# track start it early on a thread of its own (``preload_filterpy``).
-_loader: threading.Thread | None = None
-_loader_lock = threading.Lock()
-
-
-def preload_filterpy() -> None:
-    """Start importing filterpy on a thread, so that its cost overlaps the caller's own
-    start-up (opening the arm, the camera, the simulator); the first track, or
-    :func:`kalman_filter_class`, waits for it. Call it first thing in a process that will
-    track; later calls do nothing. The thread is not a daemon: a process that ends sooner waits
-    for the import to finish rather than stopping it halfway."""
-    global _loader
-    with _loader_lock:
-        if _loader is None:
-            _loader = threading.Thread(target=_import_filterpy, name="import filterpy")
-            _loader.start()
-
-
-def _import_filterpy() -> None:
-    try:
-        import filterpy.kalman  # noqa: F401
-    except Exception:  # the first track imports it again, in its own thread, and raises there
-        pass
-
-
-def kalman_filter_class() -> type:
-    """``filterpy.kalman.KalmanFilter``, once :func:`preload_filterpy`'s import (if one was
-    started) has finished."""
-    loader = _loader
-    if loader is not None:
-        loader.join()
-    from filterpy.kalman import KalmanFilter
-
-    return KalmanFilter
+# filterpy is imported by the tracker, not with this module: every path into ``filterpy.kalman``
+# (``filterpy.kalman.kalman_filter`` too) first runs filterpy/__init__.py, which imports all of
+# filterpy, ``filterpy.stats`` and with it scipy.stats (nearly all of the import's cost, which
+# benchmarks/bench_startup.py prints), and kalman_filter.py imports filterpy.stats itself. So
+# the commands that load this module's configuration and track nothing (``armsm graph``, the
+# arm process of a cell) never pay it; a process that tracks pays it once, when it makes its
+# tracker, before its first frame.
 
 
 def transition_matrix(dt: float) -> np.ndarray:
@@ -172,7 +139,9 @@ class TagTrack:
         self.tag_id = tag_id
         self.serial = serial
         self.config = config
-        kf = kalman_filter_class()(dim_x=4, dim_z=2)
+        from filterpy.kalman import KalmanFilter  # loaded by the tracker (TagTracker)
+
+        kf = KalmanFilter(dim_x=4, dim_z=2)
         kf.x = np.array([[center[0]], [center[1]], [0.0], [0.0]])
         sm2 = config.measurement_sigma_px**2
         sv2 = config.initial_velocity_sigma_px_s**2
@@ -339,6 +308,8 @@ class TagTracker:
     """
 
     def __init__(self, config: TrackerConfig | None = None) -> None:
+        import filterpy.kalman  # noqa: F401 - here, before the first frame (module comment)
+
         self.config = config or TrackerConfig()
         self._tracks: dict[Any, TagTrack] = {}
         self._serial = 0
