@@ -1,15 +1,16 @@
 """``armsm arm --hal URI ...``: drive an arm directly (info, pose, home, move, joints, grip,
 suction, buzzer, torque, alarms, stop). Every motion waits for completion unless ``--no-wait``.
 Commands for a capability an arm lacks (a DOFBOT's suction cup, a Magician's buzzer) end with one
-error line."""
+error line. A motion that did not run says how far it got, in its error line (``[not sent]``,
+``[sent, not executed]``, ``[uncertain]``) and its exit code (4, 7, 8: ``cli/main.py``): "done"
+is printed only for a motion the arm ran."""
 
 from __future__ import annotations
-
-import json
 
 import click
 
 import hal
+from cli.options import POSITIVE, Finite, to_json
 from hal.arm import GRIP_ACTIONS, MOVE_MODES, Arm, Motion
 from hal.errors import NotSupportedError
 
@@ -30,7 +31,7 @@ class _ArmContext:
             self._arm.close()
 
     def emit(self, data: dict, text: str) -> None:
-        click.echo(json.dumps(data) if self.as_json else text)
+        click.echo(to_json(data) if self.as_json else text)
 
     def finish(self, motion: Motion, wait: bool) -> None:
         if wait:
@@ -51,15 +52,20 @@ wait_option = click.option("--wait/--no-wait", default=True, show_default=True,
 
 
 @click.group()
-@click.option("--hal", "uri", default="fake://", show_default=True, metavar="URI",
+@click.option("--hal", "uri", default=None, metavar="URI",
               help="Arm URI: dobot+serial:///dev/ttyUSB0, dobot+udp://192.168.4.1:8899, "
-                   "dofbot+i2c:///dev/i2c-7, dofbot+serial:///dev/ttyUSB0, fake://")
+                   "dofbot+i2c:///dev/i2c-7, dofbot+serial:///dev/ttyUSB0, fake:// "
+                   "(default, said on stderr: the fake arm).")
 @click.option("--json", "as_json", is_flag=True, help="Machine-readable output (one JSON object).")
-@click.option("--timeout", type=float, default=None, metavar="S",
+@click.option("--timeout", type=POSITIVE, default=None, metavar="S",
               help="Motion timeout in seconds (default: twice the expected time + 5 s).")
 @click.pass_context
-def arm(ctx: click.Context, uri: str, as_json: bool, timeout: float | None) -> None:
+def arm(ctx: click.Context, uri: str | None, as_json: bool, timeout: float | None
+        ) -> None:
     """Drive an arm directly."""
+    if uri is None:
+        click.echo("armsm: no --hal: using the fake arm (fake://)", err=True)
+        uri = "fake://"
     state = _ArmContext(uri, as_json, timeout)
     ctx.obj = state
     ctx.call_on_close(state.close)
@@ -92,10 +98,10 @@ def home(c: _ArmContext, wait: bool) -> None:
 
 
 @arm.command(context_settings={"ignore_unknown_options": True})
-@click.argument("x", type=float)
-@click.argument("y", type=float)
-@click.argument("z", type=float)
-@click.argument("r", type=float, default=0.0, required=False)
+@click.argument("x", type=Finite())
+@click.argument("y", type=Finite())
+@click.argument("z", type=Finite())
+@click.argument("r", type=Finite(), default=0.0, required=False)
 @click.option("--mode", type=click.Choice(MOVE_MODES), default="movj", show_default=True)
 @wait_option
 @pass_ctx
@@ -105,7 +111,7 @@ def move(c: _ArmContext, x: float, y: float, z: float, r: float, mode: str, wait
 
 
 @arm.command(context_settings={"ignore_unknown_options": True})
-@click.argument("angles", type=float, nargs=-1, required=True)
+@click.argument("angles", type=Finite(), nargs=-1, required=True)
 @wait_option
 @pass_ctx
 def joints(c: _ArmContext, angles: tuple[float, ...], wait: bool) -> None:
@@ -132,7 +138,7 @@ def suction(c: _ArmContext, state: str, wait: bool) -> None:
 
 
 @arm.command(context_settings={"ignore_unknown_options": True})
-@click.argument("seconds", type=float)
+@click.argument("seconds", type=Finite(min=0))
 @pass_ctx
 def buzzer(c: _ArmContext, seconds: float) -> None:
     """Sound the buzzer for SECONDS (0 switches it off); arms with a buzzer only."""

@@ -28,7 +28,14 @@ from hal.arm import GRIP_ACTIONS, MOVE_MODES, Alarm, Arm, ArmInfo, Motion, Pose,
 from hal.clock import Clock, ManualClock, SystemClock
 from hal.dobot.kinematics import LIMIT_PRESETS, SPEC_SHEET_LIMITS, MagicianKinematics
 from hal.dobot.protocol import alarm
-from hal.errors import AlarmError, ArmError, NotRespondingError
+from hal.errors import (
+    AlarmError,
+    ArmError,
+    MotionInterrupted,
+    MotionNotExecuted,
+    NotRespondingError,
+)
+from hal.movecache import CheckedMoves
 from hal.uri import DeviceUri, parse_bool
 
 
@@ -80,7 +87,10 @@ class FakeArm(Arm):
         self._epoch = 0
         self._done_index = 0
         self._done_at_stop: dict[int, int] = {}
+        self._running_at_stop: dict[int, int] = {}  # epoch -> the motion a stop cut short
         self._stalled_at: float | None = None
+        #: moves whose path ``check_move`` passed: ``move_to`` does not check those again
+        self.checked_moves = CheckedMoves()
 
     # -- faults -------------------------------------------------------------------------------
     def schedule_alarm(self, code: int, after_s: float = 0.0) -> None:
@@ -204,6 +214,8 @@ class FakeArm(Arm):
     def check_move(self, start: Sequence[float], target: Sequence[float], mode: str) -> None:
         check_finite(tuple(start) + tuple(target), ("x0", "y0", "z0", "r0", "x", "y", "z", "r"))
         self.kin.check_move(start, target, mode, self.jump_height_mm)  # target and path
+        self.checked_moves.valid_for(self.kin, self.jump_height_mm)
+        self.checked_moves.remember(start, target, mode)
 
     def _refuse_if_alarm(self) -> None:
         self._advance()
@@ -218,8 +230,10 @@ class FakeArm(Arm):
         joints = self.check_target(x, y, z, r)
         if not self.connected:
             raise NotRespondingError("fake arm is disconnected")
-        self.kin.check_path(self.kin.forward(self._planned()), (x, y, z, r), mode,
-                            self.jump_height_mm)
+        start = self.kin.forward(self._planned())
+        self.checked_moves.valid_for(self.kin, self.jump_height_mm)
+        if not self.checked_moves.covers(start, (x, y, z, r), mode):  # see hal.movecache
+            self.kin.check_path(start, (x, y, z, r), mode, self.jump_height_mm)
         self._refuse_if_alarm()
         self._record("move_to", float(x), float(y), float(z), float(r), mode)
         return self._enqueue("move", joints, (x, y, z, r),
@@ -255,6 +269,7 @@ class FakeArm(Arm):
     def _stop_queue(self) -> None:
         if self._queue and self._queue[0].start is not None:
             self._joints = self._interp(self._queue[0], self.clock.now())
+            self._running_at_stop[self._epoch] = self._queue[0].motion.index
         self._done_at_stop[self._epoch] = self._done_index
         self._epoch += 1
         self._queue.clear()
@@ -271,7 +286,11 @@ class FakeArm(Arm):
         if motion.epoch != self._epoch:
             if motion.index <= self._done_at_stop.get(motion.epoch, -1):
                 return True
-            raise ArmError(f"{motion.kind} (index {motion.index}) was cancelled by stop()")
+            if self._running_at_stop.get(motion.epoch) == motion.index:
+                raise MotionInterrupted(f"{motion.kind} (index {motion.index}) was cancelled "
+                                        "by stop() part of the way")
+            raise MotionNotExecuted(f"{motion.kind} (index {motion.index}) was cancelled by "
+                                    "stop() before it started")
         if self._done_index >= motion.index:
             return True
         if self._alarms:

@@ -30,8 +30,10 @@ from hal.dofbot import bus as dofbot_bus
 from hal.dofbot.emulator import DofbotBoard, EmulatedSMBus, SerialPeer
 from hal.dofbot.kinematics import DofbotKinematics
 from hal.errors import (
+    NOT_EXECUTED,
     AlarmError,
     ArmError,
+    MotionError,
     MotionTimeout,
     NotSupportedError,
     UnreachableError,
@@ -438,6 +440,47 @@ def test_stop_halts_and_drops_what_was_sent_before(rig):
     m3 = arm.move_to(*fam.other)  # and the arm takes new motions
     arm.wait(m3)
     _at(rig, fam.other)
+
+
+def test_a_cancelled_or_superseded_motion_says_sent_not_executed_and_exits_7(rig):
+    """Every backend tells how far a motion it will not finish got (``MotionError.sent``), so
+    the CLI's exit code is the truth whatever the arm: a motion that ``stop`` cut short or
+    dropped, or (on an arm without a queue) that a later one retargeted, was sent and will not
+    run: ``sent, not executed``, exit 7 -- never a plain ``ArmError`` (exit 1), never done."""
+    from cli.main import EXIT_NOT_EXECUTED, exit_code_for
+
+    arm, fam = rig.arm, rig.family
+    m1 = arm.move_joints(fam.far_joints)
+    rig.clock.advance(0.3 * m1.expected_s)
+    m2 = arm.move_to(*fam.reach)
+    superseded = "queue" not in arm.capabilities
+    if superseded:
+        with pytest.raises(MotionError, match="superseded") as info:
+            arm.is_done(m1)
+        assert info.value.sent == NOT_EXECUTED
+        assert exit_code_for(info.value) == EXIT_NOT_EXECUTED
+    arm.stop()
+    for m in (m1, m2):
+        for ask in (arm.is_done, arm.wait):
+            with pytest.raises(MotionError) as info:
+                ask(m)
+            assert info.value.sent == NOT_EXECUTED, (m, info.value)
+            assert str(info.value).endswith(f"[{NOT_EXECUTED}]")
+            assert exit_code_for(info.value) == EXIT_NOT_EXECUTED
+    arm.wait(arm.move_to(*fam.other))  # and the arm goes on
+    _at(rig, fam.other)
+
+
+def test_a_wait_that_times_out_early_is_no_motion_error(rig):
+    """``wait(timeout=...)`` giving up is the caller's deadline, not the motion's failure: a
+    plain ``MotionTimeout``, not a ``MotionError`` (the motion runs on and is then done)."""
+    arm, fam = rig.arm, rig.family
+    m = arm.move_joints(fam.far_joints)
+    with pytest.raises(MotionTimeout) as info:
+        arm.wait(m, timeout=0.05)
+    assert not isinstance(info.value, MotionError)
+    arm.wait(m)
+    assert arm.is_done(m)
 
 
 def test_a_motion_that_finished_before_stop_is_still_done(rig):

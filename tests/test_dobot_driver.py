@@ -20,6 +20,8 @@ from hal.errors import (
     UriError,
 )
 
+#: requests move_to sends before the move: alarms, current index, free space, tool, speed
+PREFLIGHT = 5
 TARGETS = [(200.0 + (i % 5) * 10, -60.0 + i * 4, 30.0 + (i % 3) * 15, float(i % 4) * 5)
            for i in range(30)]
 
@@ -196,7 +198,7 @@ def test_ambiguous_loss_is_resolved_from_where_the_arm_ends(link_kind, serve_sim
     faults = LinkFaults()
     srv, uri = serve_sim(link_kind, dev, faults)
     arm = hal.open_arm(uri)
-    n = srv.frames + 1  # move_to sends GetAlarmsState first, then the move
+    n = srv.frames + PREFLIGHT  # move_to checks the arm first, then sends the move
     faults.drop_requests = frozenset(n + i for i in lose.get("drop_requests", ()))
     faults.drop_replies = frozenset(n + i for i in lose.get("drop_replies", ()))
     arm.wait(arm.move_to(210, -30, 40), timeout=10)
@@ -210,7 +212,7 @@ def test_clean_loss_of_a_reply_is_resolved_by_one_probe(serve_sim):
     faults = LinkFaults()
     srv, uri = serve_sim("udp", dev, faults)
     arm = hal.open_arm(uri)
-    faults.drop_replies = frozenset({srv.frames + 1})  # after move_to's alarm check
+    faults.drop_replies = frozenset({srv.frames + PREFLIGHT})  # after move_to's checks
     arm.wait(arm.move_to(210, -30, 40), timeout=10)
     assert executed_moves(dev) == [(210.0, -30.0, 40.0, 0.0)]
     assert arm.stats == {"lost_replies": 1, "resent": 0, "probes": 2, "resolved_by_pose": 0}

@@ -261,6 +261,29 @@ EXPECTED_TABLE = {
     "SetQueuedCmdClear": (245, True, "never", "", ""),
     "GetQueuedCmdCurrentIndex": (246, False, "never", "", "<Q"),
     "GetQueuedCmdLeftSpace": (247, False, "never", "", "<I"),
+    # the getters of the reference's settable parameters (same id, rw = 0)
+    "GetHOMEParams": (30, False, "never", "", "<4f"),
+    "GetEndEffectorParams": (60, False, "never", "", "<3f"),
+    "GetEndEffectorSuctionCup": (62, False, "never", "", "<BB"),
+    "GetEndEffectorGripper": (63, False, "never", "", "<BB"),
+    "GetPTPJointParams": (80, False, "never", "", "<8f"),
+    "GetPTPCoordinateParams": (81, False, "never", "", "<4f"),
+    "GetPTPJumpParams": (82, False, "never", "", "<2f"),
+    "GetPTPCommonParams": (83, False, "never", "", "<2f"),
+    # CP and EIO, from the official SDK's ProtocolID.h / DobotType.h (not in the reference doc)
+    "SetCPParams": (90, True, "optional", "<3fB", ""),
+    "GetCPParams": (90, False, "never", "", "<3fB"),
+    "SetCPCmd": (91, True, "always", "<B4f", ""),
+    "SetCPLECmd": (92, True, "always", "<B4f", ""),
+    "SetIOMultiplexing": (130, True, "optional", "<BB", ""),
+    "GetIOMultiplexing": (130, False, "never", "<BB", "<BB"),
+    "SetIODO": (131, True, "optional", "<BB", ""),
+    "GetIODO": (131, False, "never", "<BB", "<BB"),
+    "SetIOPWM": (132, True, "optional", "<Bff", ""),
+    "GetIOPWM": (132, False, "never", "<Bff", "<Bff"),
+    "GetIODI": (133, False, "never", "<BB", "<BB"),
+    "GetIOADC": (134, False, "never", "<BH", "<BH"),
+    "SetEMotor": (135, True, "optional", "<BBi", ""),
 }
 
 
@@ -308,6 +331,27 @@ SAMPLES = {
     "SetQueuedCmdClear": (),
     "GetQueuedCmdCurrentIndex": (),
     "GetQueuedCmdLeftSpace": (),
+    "GetHOMEParams": (),
+    "GetEndEffectorParams": (),
+    "GetEndEffectorSuctionCup": (),
+    "GetEndEffectorGripper": (),
+    "GetPTPJointParams": (),
+    "GetPTPCoordinateParams": (),
+    "GetPTPJumpParams": (),
+    "GetPTPCommonParams": (),
+    "SetCPParams": (100.0, 50.0, 200.0, 1),
+    "GetCPParams": (),
+    "SetCPCmd": (1, 210.0, 10.0, 20.0, 50.0),
+    "SetCPLECmd": (0, 5.0, 0.0, 0.0, 20.0),
+    "SetIOMultiplexing": (2, 1),
+    "GetIOMultiplexing": (2, 0),
+    "SetIODO": (2, 1),
+    "GetIODO": (2, 0),
+    "SetIOPWM": (4, 1000.0, 50.0),
+    "GetIOPWM": (4, 0.0, 0.0),
+    "GetIODI": (3, 0),
+    "GetIOADC": (5, 0),
+    "SetEMotor": (0, 1, 10000),
 }
 
 
@@ -359,6 +403,8 @@ def test_set_home_cmd_accepts_sdk_and_dobotlink_forms():
 
 _FIELD = {
     "B": st.integers(0, 0xFF),
+    "H": st.integers(0, 0xFFFF),
+    "i": st.integers(-(2**31), 2**31 - 1),
     "I": st.integers(0, 0xFFFF_FFFF),
     "Q": st.integers(0, 2**64 - 1),
     "f": st.floats(width=32, allow_nan=False, allow_infinity=False),
@@ -372,7 +418,7 @@ def _values_st(fmt: str):
         ascii_no_nul = st.characters(min_codepoint=1, max_codepoint=127)
         return st.tuples(st.text(alphabet=ascii_no_nul, max_size=MAX_PARAMS - 1))
     fields = []
-    for count, code in re.findall(r"(\d*)([BIQf])", fmt):
+    for count, code in re.findall(r"(\d*)([BHiIQf])", fmt):
         fields += [_FIELD[code]] * int(count or 1)
     return st.tuples(*fields)
 

@@ -102,10 +102,12 @@ def test_board_not_answering_is_exit_4(peer):
                     "did not answer")
 
 
-def test_stuck_servo_is_exit_5(peer):
+def test_stuck_servo_is_exit_7_sent_not_executed(peer):
+    """A servo that never left its start: the motion did not run (exit 7), named, never done."""
     peer.board.stuck.add(2)
     r = run("--hal", peer.uri + "?speed=2000&arrive=0.2", "joints", "90", "120", "90", "90", "90")
-    _one_error_line(r, 5, "servo 2 reads 90.0 deg, commanded 120.0 deg")
+    _one_error_line(r, 7, "servo 2 reads 90.0 deg, commanded 120.0 deg")
+    assert "[sent, not executed]" in r.output
 
 
 @pytest.mark.parametrize(

@@ -9,6 +9,9 @@ Frame layout (``shared/reference/dobot-magician.md``)::
 checksum = ``(-(id + ctrl + sum(params))) & 0xFF`` so that id + ctrl + params + checksum is 0 mod
 256 (pydobot's ``% 255`` is wrong and not copied). Parameters are little-endian, packed.
 
+The command table (``COMMANDS``) holds the reference's rows, the getters of its settable
+parameters (same id, rw = 0) and, from the official SDK, the CP and EIO commands.
+
 Nothing here does I/O. Every malformed input raises ``hal.errors.ProtocolError`` and nothing else.
 """
 
@@ -200,7 +203,10 @@ class CommandSpec:
 
     ``request``/``reply`` are ``struct`` formats, ``"str"`` (ASCII, NUL-terminated on request),
     ``"bits"`` (alarm bitfield of any length) or ``""`` (no parameters). A queued command's reply
-    is always the queue index ``<Q``.
+    is always the queue index ``<Q``. ``queue`` says how ``request`` builds the frame
+    (``always``: queued even if not asked); a device may still receive an ``always`` command
+    unqueued from another client (magician_ros2 sends SetPTPCmd/SetHOMECmd that way), and
+    ``parse_request`` accepts it.
     """
 
     name: str
@@ -224,16 +230,40 @@ COMMANDS: dict[str, CommandSpec] = {
         CommandSpec("GetAlarmsState", 20, False, NEVER, "", "bits"),
         CommandSpec("ClearAllAlarmsState", 20, True, NEVER, "", ""),
         CommandSpec("SetHOMEParams", 30, True, OPTIONAL, "<4f", ""),
+        CommandSpec("GetHOMEParams", 30, False, NEVER, "", "<4f"),
         CommandSpec("SetHOMECmd", 31, True, ALWAYS, "<I", ""),
         CommandSpec("SetEndEffectorParams", 60, True, OPTIONAL, "<3f", ""),
+        CommandSpec("GetEndEffectorParams", 60, False, NEVER, "", "<3f"),
         CommandSpec("SetEndEffectorSuctionCup", 62, True, OPTIONAL, "<BB", ""),
+        CommandSpec("GetEndEffectorSuctionCup", 62, False, NEVER, "", "<BB"),
         CommandSpec("SetEndEffectorGripper", 63, True, OPTIONAL, "<BB", ""),
+        CommandSpec("GetEndEffectorGripper", 63, False, NEVER, "", "<BB"),
         CommandSpec("SetPTPJointParams", 80, True, OPTIONAL, "<8f", ""),
+        CommandSpec("GetPTPJointParams", 80, False, NEVER, "", "<8f"),
         CommandSpec("SetPTPCoordinateParams", 81, True, OPTIONAL, "<4f", ""),
+        CommandSpec("GetPTPCoordinateParams", 81, False, NEVER, "", "<4f"),
         CommandSpec("SetPTPJumpParams", 82, True, OPTIONAL, "<2f", ""),
+        CommandSpec("GetPTPJumpParams", 82, False, NEVER, "", "<2f"),
         CommandSpec("SetPTPCommonParams", 83, True, OPTIONAL, "<2f", ""),
+        CommandSpec("GetPTPCommonParams", 83, False, NEVER, "", "<2f"),
         CommandSpec("SetPTPCmd", 84, True, ALWAYS, "<B4f", ""),
+        # CP (continuous path) and EIO: ids and packed structs from the official SDK
+        # (DobotDll's ProtocolID.h / DobotType.h: CPParams, CPCmd, IOMultiplexing, IODO, IOPWM,
+        # IODI, IOADC, EMotor); the IO getters send the struct with the address filled in
+        CommandSpec("SetCPParams", 90, True, OPTIONAL, "<3fB", ""),
+        CommandSpec("GetCPParams", 90, False, NEVER, "", "<3fB"),
+        CommandSpec("SetCPCmd", 91, True, ALWAYS, "<B4f", ""),
+        CommandSpec("SetCPLECmd", 92, True, ALWAYS, "<B4f", ""),
         CommandSpec("SetWAITCmd", 110, True, ALWAYS, "<I", ""),
+        CommandSpec("SetIOMultiplexing", 130, True, OPTIONAL, "<BB", ""),
+        CommandSpec("GetIOMultiplexing", 130, False, NEVER, "<BB", "<BB"),
+        CommandSpec("SetIODO", 131, True, OPTIONAL, "<BB", ""),
+        CommandSpec("GetIODO", 131, False, NEVER, "<BB", "<BB"),
+        CommandSpec("SetIOPWM", 132, True, OPTIONAL, "<Bff", ""),
+        CommandSpec("GetIOPWM", 132, False, NEVER, "<Bff", "<Bff"),
+        CommandSpec("GetIODI", 133, False, NEVER, "<BB", "<BB"),
+        CommandSpec("GetIOADC", 134, False, NEVER, "<BH", "<BH"),
+        CommandSpec("SetEMotor", 135, True, OPTIONAL, "<BBi", ""),
         CommandSpec("SetQueuedCmdStartExec", 240, True, NEVER),
         CommandSpec("SetQueuedCmdStopExec", 241, True, NEVER),
         CommandSpec("SetQueuedCmdForceStopExec", 242, True, NEVER),

@@ -49,7 +49,7 @@ from collections.abc import Sequence
 
 from hal.clock import Clock, SystemClock
 from hal.dofbot import servos as sv
-from hal.errors import ArmError, NotRespondingError
+from hal.errors import ArmError, MotionNotSent, NotRespondingError
 
 DEFAULT_ADDRESS = 0x15
 
@@ -207,8 +207,11 @@ class I2CBus(ServoBus):
         if len(raws) != 6:
             raise ValueError(f"expected 6 raw positions, got {len(raws)}")
         data = [b for r in raws for b in ((int(r) >> 8) & 0xFF, int(r) & 0xFF)]
-        self._io("write", REG_SIX_TIME, self.smbus.write_i2c_block_data,
-                 [(t >> 8) & 0xFF, t & 0xFF])
+        try:
+            self._io("write", REG_SIX_TIME, self.smbus.write_i2c_block_data,
+                     [(t >> 8) & 0xFF, t & 0xFF])
+        except NotRespondingError as exc:  # the positions (what moves the servos) never went
+            raise MotionNotSent(f"{exc}; the six-servo move was not sent") from None
         self._io("write", REG_SIX, self.smbus.write_i2c_block_data, data)
 
     def read_raw(self, servo_id: int) -> int:

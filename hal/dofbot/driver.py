@@ -17,8 +17,21 @@ unchanged does not check servo 6 (it may be holding something). ``wait`` blocks 
 
 There is no queue: a new command retargets the servos it addresses at once, so an unfinished
 motion that a later one sends a servo of elsewhere is *superseded* (``is_done`` raises
-``ArmError`` saying so rather than waiting for an arrival that cannot come); ``stop`` cancels
-the motions that had not arrived (those found arrived in its read-back are done).
+``MotionInterrupted`` saying so rather than waiting for an arrival that cannot come); ``stop``
+cancels the motions that had not arrived (``MotionInterrupted``; those found arrived in its
+read-back are done).
+
+Never "done" unless the servos got there. The board acknowledges nothing, so a write lost on the
+way, a stuck servo or another client (a second process on the same I2C bus) sending a servo
+elsewhere all look the same: the servo is not at its command when it should be. At the arrival
+timeout the error says what the read-back shows (``MotionError.sent``): ``ServosDidNotMove``
+(``MotionNotExecuted`` and ``MotionTimeout``: every servo that had to move reads back where it
+started, so the motion did not run and will not) or ``ServosOffTarget`` (``MotionUncertain`` and
+``MotionTimeout``: some servo moved, or did not answer, and is not at its command). A write the
+bus could not complete raises ``MotionLinkLost`` (it may have reached the board), or
+``MotionNotSent`` when the bus knows nothing of the motion went out; a board that stops
+answering the read-back of a sent motion is ``MotionLinkLost`` too (``is_done`` may be asked
+again: it reads again).
 
 No suction cup and no alarms (the board reports none); ``stop`` commands every servo to hold
 where it is read to be. ``buzzer`` (at most 5 s per beep, the board's limit), ``torque(on)`` and
@@ -38,7 +51,12 @@ from hal.dofbot import servos as sv
 from hal.dofbot.kinematics import DofbotKinematics, ServoLimits
 from hal.errors import (
     ArmError,
+    MotionError,
+    MotionInterrupted,
+    MotionLinkLost,
+    MotionNotExecuted,
     MotionTimeout,
+    MotionUncertain,
     NotRespondingError,
     NotSupportedError,
     UnreachableError,
@@ -47,6 +65,16 @@ from hal.errors import (
 from hal.uri import DeviceUri, serial_target
 
 GRIPPER = 6
+
+
+class ServosDidNotMove(MotionNotExecuted, MotionTimeout):
+    """At the arrival timeout every servo the motion had to move reads back where it started:
+    the write was lost or the servos are stuck; the motion did not run and will not."""
+
+
+class ServosOffTarget(MotionUncertain, MotionTimeout):
+    """At the arrival timeout a servo is away from its command after moving (blocked, or sent
+    elsewhere by another client) or does not answer: where the arm is must be looked at."""
 
 
 @dataclass
@@ -124,6 +152,7 @@ class DofbotArm(Arm):
         self._progress: dict[int, _Progress] = {}
         self._done: dict[int, None] = {}  # finished motion indices, oldest first
         self._superseded: dict[int, int] = {}  # motion index -> the motion that retargeted it
+        self._failed: dict[int, MotionError] = {}  # motion index -> why it did not arrive
         if connect:
             self.connect()
 
@@ -237,7 +266,7 @@ class DofbotArm(Arm):
         start = self._planned[GRIPPER - 1]
         travel = abs(a - start) if start is not None else 180.0
         ms = max(int(self.config.gripper_ms), self._time_ms(travel))
-        self.bus.write_angle(GRIPPER, a, ms)
+        self._write(kind, [GRIPPER], lambda: self.bus.write_angle(GRIPPER, a, ms))
         self._planned[GRIPPER - 1] = a
         return self._start(kind, (a,), {GRIPPER: a}, ms, {GRIPPER: start},
                            stall_ok=frozenset({GRIPPER}), sent={GRIPPER: a})
@@ -308,7 +337,7 @@ class DofbotArm(Arm):
                      for t, p in zip(target, self._planned))
         ms = self._time_ms(travel)
         before = list(self._planned)
-        self.bus.write_six(raws, ms)
+        self._write(kind, list(sv.SERVO_IDS), lambda: self.bus.write_six(raws, ms))
         self._planned = list(target)
         tol = self.config.arrival_tol_deg
         check = {i: a for i, a in enumerate(target, start=1)
@@ -317,6 +346,21 @@ class DofbotArm(Arm):
         return self._start(kind, shown, check, ms, dict(enumerate(before, start=1)),
                            stall_ok=frozenset({GRIPPER}) if GRIPPER in check else frozenset(),
                            sent=dict(enumerate(target, start=1)))
+
+    def _write(self, kind: str, servos: Sequence[int], send) -> None:
+        """Run the bus write ``send``; a failure is a ``MotionError`` saying how far it got (the
+        servos it addressed are then where the next move reads them to be)."""
+        try:
+            send()
+        except MotionError:
+            for sid in servos:
+                self._planned[sid - 1] = None
+            raise
+        except NotRespondingError as exc:
+            for sid in servos:
+                self._planned[sid - 1] = None
+            raise MotionLinkLost(f"{kind}: the write to the board failed, it may have reached "
+                                 f"it ({exc})") from None
 
     def _start(self, kind: str, shown: tuple[float, ...], check: dict[int, float], ms: int,
                start: dict[int, float | None], stall_ok: frozenset[int],
@@ -350,18 +394,23 @@ class DofbotArm(Arm):
     # -- completion ---------------------------------------------------------------------------
     def is_done(self, motion: Motion) -> bool:
         """Non-blocking: False before the expected end; then one read-back of each servo still
-        to arrive. ``MotionTimeout`` (naming them) once ``arrival_timeout_s`` has passed after
-        the expected end; ``ArmError`` for a motion cancelled by ``stop`` or superseded by a
-        later one."""
+        to arrive. Once ``arrival_timeout_s`` has passed after the expected end, naming them:
+        ``ServosDidNotMove`` (none left its start: not executed) or ``ServosOffTarget``
+        (uncertain), both ``MotionTimeout``s, and the same again if asked again;
+        ``MotionInterrupted`` for a motion cancelled by ``stop`` or superseded by a later one;
+        ``MotionLinkLost`` while the board does not answer the read-back."""
         if motion.index in self._done:
             return True
+        if motion.index in self._failed:
+            raise self._failed[motion.index]
         later = self._superseded.get(motion.index)
         if later is not None:
-            raise ArmError(f"{motion.kind} (motion {motion.index}) was superseded by motion "
-                           f"{later}: the DOFBOT has no queue, a new command retargets the "
-                           "servos it addresses")
+            raise MotionInterrupted(
+                f"{motion.kind} (motion {motion.index}) was superseded by motion {later}: the "
+                "DOFBOT has no queue, a new command retargets the servos it addresses")
         if motion.epoch != self._epoch:
-            raise ArmError(f"{motion.kind} (motion {motion.index}) was cancelled by stop()")
+            raise MotionInterrupted(
+                f"{motion.kind} (motion {motion.index}) was cancelled by stop()")
         prog = self._progress.get(motion.index)
         if prog is None:
             raise ArmError(f"{motion.kind} (motion {motion.index}) is unknown to this arm")
@@ -370,7 +419,14 @@ class DofbotArm(Arm):
             return False
         tol = self.config.arrival_tol_deg
         for sid in sorted(prog.pending):
-            a = self.bus.read_angle(sid)
+            try:
+                a = self.bus.read_angle(sid)
+            except MotionError:
+                raise
+            except NotRespondingError as exc:  # asked again later, it may answer
+                raise MotionLinkLost(f"{motion.kind} (motion {motion.index}): the board stopped "
+                                     f"answering the read-back after the motion was sent "
+                                     f"({exc})") from None
             t = self.clock.now()
             prev = prog.last.get(sid)
             if a is not None and abs(a - prog.targets[sid]) <= tol:
@@ -385,10 +441,36 @@ class DofbotArm(Arm):
             self._finish(motion)
             return True
         if self.clock.now() > end + self.config.arrival_timeout_s:
-            raise MotionTimeout(self._late(
-                motion, prog, f"did not arrive within {self.config.arrival_timeout_s:.2f} s of "
-                              f"its expected {motion.expected_s:.2f} s"))
+            self._progress.pop(motion.index, None)
+            for sid in prog.pending:  # not where it was sent: the next move reads it again
+                self._planned[sid - 1] = None
+            why = (f"did not arrive within {self.config.arrival_timeout_s:.2f} s of its "
+                   f"expected {motion.expected_s:.2f} s")
+            if self._did_not_move(prog):
+                exc: MotionError = ServosDidNotMove(
+                    self._late(motion, prog, why) + "; no servo left its start: the write was "
+                    "lost or the servos are stuck")
+            else:
+                exc = ServosOffTarget(self._late(motion, prog, why))
+            self._failed[motion.index] = exc  # asked again: the same answer, never done
+            while len(self._failed) > 256:
+                del self._failed[next(iter(self._failed))]
+            raise exc
         return False
+
+    def _did_not_move(self, prog: _Progress) -> bool:
+        """Every servo that had to move is still pending and reads back at its start."""
+        tol = self.config.arrival_tol_deg
+        for sid, target in prog.targets.items():
+            start = prog.start.get(sid)
+            if start is None:
+                return False
+            if abs(target - start) <= tol:
+                continue
+            last = prog.last.get(sid)
+            if sid not in prog.pending or last is None or abs(last - start) > tol:
+                return False
+        return True
 
     def _moved(self, start: float | None, now: float, target: float) -> bool:
         """True when a servo has left ``start`` towards ``target`` by more than the tolerance

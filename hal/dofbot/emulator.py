@@ -17,12 +17,47 @@ answer: reads give 0), ``board.block(servo, angle)`` (a servo stops at an angle,
 closing on an object), ``board.responding = False`` (the whole board is silent: I2C calls raise
 ``OSError`` 121, the serial peer ignores every frame).
 
+``board.lose_writes = n`` (the next n motion writes reach the board but never move a servo: a
+serial frame corrupted on the way, a servo that missed its bus packet; the board acknowledges
+nothing, so only a read-back can tell).
+
+**Strictness** (``shared/reference/dofbot.md`` is the register table; where it is silent the
+emulator takes the behaviour that tells a driver the least, so a driver that works against it
+does not rely on anything the reference does not promise):
+
+* every register the reference lists (``REGISTERS``) does what it says, with exactly the data
+  it says; a write with another length, a value outside the listed ones (buzzer 51..254, torque
+  other than 0/1, a ping of an id outside 1..6) or a raw position outside the servo's range
+  (servos 1-4 and 6: 900..3100, servo 5: 380..3700, the images of the vendor's angle ranges) is
+  **ignored**: nothing changes, the servo holds. The reference says the *vendor library* refuses
+  out-of-range angles and gives no board-side rule, so the board neither clamps nor moves;
+  ``board.log.refused`` records each ignored write with the reason (tests only: the device says
+  nothing);
+* a register the reference does not list, and a write to a request/answer register (0x30 + id,
+  0x38, 0x01) of more than its one request byte, has no effect; the reference is silent on
+  I2C NACKs, so writes are acknowledged (no ``OSError``), as a microcontroller slave that
+  acknowledges every byte does; a read of a register that holds no answer gives 0 (the
+  reference's "0 = no answer");
+* a servo read answers the position at the time of its request (the board asks the servo when
+  the request arrives), and only from 3 ms later; a read without a new request repeats the last
+  answer (stale: a driver must request every time);
+* torque off (0x1A = 0): the reference only names the register; the emulator lets the servos be
+  moved by hand (``board.push``) and ignores position writes until torque is on again (the
+  conservative reading: a driver must not assume a limp servo follows a command);
+* the buzzer's timed beep (1..50) ends by itself after that many 100 ms (``board.buzzing()``);
+* two clients: I2C is a shared bus with the board as the one slave, so any number of bus handles
+  (``EmulatedSMBus(board)`` each) reach the same board, and the board cannot tell them apart:
+  one client's servo write retargets the servo for both, a read request answers whoever reads
+  next. The DOFBOT-SE has one serial port, so the serial face hosts one client per
+  ``SerialPeer`` (two peers on one board model two ports, which the SE does not have).
+
 ``python -m hal.dofbot.emulator [--time-scale K]`` serves a board on a pty and prints the URI.
 """
 
 from __future__ import annotations
 
 import errno
+import math
 import threading
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -32,6 +67,21 @@ from hal.clock import Clock, SystemClock
 from hal.dofbot import bus as b
 from hal.dofbot import servos as sv
 from hal.pty import PtyEnd
+
+#: the register table the emulator implements (``shared/reference/dofbot.md``): register ->
+#: (name, the data lengths a write may carry; serial frames of 0x1D carry the time too: 14)
+REGISTERS: dict[int, tuple[str, tuple[int, ...]]] = {
+    b.REG_VERSION: ("version request/answer", (0, 1)),
+    b.REG_RGB: ("RGB LED [r, g, b]", (3,)),
+    b.REG_BUZZER: ("buzzer: 0 off, 1..50 x 100 ms, 0xFF continuous", (1,)),
+    **{b.REG_SERVO + i: (f"servo {i} [posH, posL, timeH, timeL]", (4,)) for i in sv.SERVO_IDS},
+    b.REG_TORQUE: ("torque: 1 on, 0 off", (1,)),
+    b.REG_SIX: ("six positions (12 bytes; serial: + [timeH, timeL])", (12, 14)),
+    b.REG_SIX_TIME: ("six-servo time [timeH, timeL]", (2,)),
+    **{b.REG_READ + i: (f"read servo {i}: request, then the word 3 ms later", (0, 1))
+       for i in sv.SERVO_IDS},
+    b.REG_PING: ("ping: the servo id; answer 0xDA ok, 0 none", (1,)),
+}
 
 
 @dataclass(frozen=True)
@@ -65,6 +115,8 @@ class BoardLog:
     moves: list[tuple[float, dict[int, int], int]] = field(default_factory=list)
     buzzer: list[tuple[float, int]] = field(default_factory=list)
     torque: list[tuple[float, bool]] = field(default_factory=list)
+    #: writes the board ignored: (clock time, register, data, why) -- the device says nothing
+    refused: list[tuple[float, int, tuple[int, ...], str]] = field(default_factory=list)
 
 
 class DofbotBoard:
@@ -86,6 +138,7 @@ class DofbotBoard:
         self.trace: list[TraceEntry] = []
         self.log = BoardLog()
         self.buzzer = 0
+        self.buzzer_until = 0.0  #: clock time a timed beep ends (continuous: inf)
         self.torque = True
         self.rgb = (0, 0, 0)
         self.six_time_ms = 0
@@ -93,6 +146,7 @@ class DofbotBoard:
         self.silent: set[int] = set()
         self.blocked: dict[int, tuple[float, int]] = {}
         self.responding = True
+        self.lose_writes = 0
         self._read_requests: dict[int, tuple[float, int]] = {}  # register -> (time, value)
 
     # -- faults -------------------------------------------------------------------------------
@@ -102,6 +156,23 @@ class DofbotBoard:
         with self.lock:
             sign = -1 if sv.spec(servo_id).reversed else 1
             self.blocked[servo_id] = (float(sv.angle_to_raw(servo_id, angle)), direction * sign)
+
+    def push(self, servo_id: int, angle: float) -> None:
+        """Move a servo by hand to ``angle`` (deg): only while torque is off (a servo holding
+        its position cannot be pushed); ``RuntimeError`` otherwise."""
+        with self.lock:
+            if self.torque:
+                raise RuntimeError("torque is on: the servos hold their position")
+            s = self.servos[servo_id]
+            s.raw, s.moving = float(sv.angle_to_raw(servo_id, angle)), False
+
+    def buzzing(self) -> bool:
+        """Whether the buzzer sounds now (a timed beep ends by itself)."""
+        with self.lock:
+            return self.buzzer != 0 and self.clock.now() < self.buzzer_until
+
+    def _refuse(self, reg: int, data: Sequence[int], why: str) -> None:
+        self.log.refused.append((self.clock.now(), reg, tuple(data), why))
 
     # -- state --------------------------------------------------------------------------------
     def _position(self, sid: int, now: float) -> float:
@@ -133,8 +204,24 @@ class DofbotBoard:
     def angles(self) -> tuple[float, ...]:
         return tuple(self.angle(i) for i in sv.SERVO_IDS)
 
-    def _move(self, targets: dict[int, int], time_ms: int) -> None:
+    def _move(self, reg: int, data: Sequence[int], targets: dict[int, int],
+              time_ms: int) -> None:
         now = self.clock.now()
+        bad = {sid: raw for sid, raw in targets.items()
+               if not sv.spec(sid).raw_range[0] <= raw <= sv.spec(sid).raw_range[1]}
+        for sid, raw in bad.items():
+            lo, hi = sv.spec(sid).raw_range
+            self._refuse(reg, data, f"servo {sid} raw {raw} outside {lo}..{hi}")
+        targets = {sid: raw for sid, raw in targets.items() if sid not in bad}
+        if not targets:
+            return
+        if not self.torque:
+            self._refuse(reg, data, "torque is off")
+            return
+        if self.lose_writes > 0:
+            self.lose_writes -= 1
+            self._refuse(reg, data, "lost (fault)")
+            return
         self.log.moves.append((now, dict(targets), time_ms))
         for sid, raw in targets.items():
             if sid in self.stuck:
@@ -150,30 +237,53 @@ class DofbotBoard:
         """A block write (I2C ``write_i2c_block_data``, or a serial frame with 2+ data bytes)."""
         data = [int(v) & 0xFF for v in data]
         with self.lock:
-            if b.REG_SERVO + 1 <= reg <= b.REG_SERVO + 6 and len(data) == 4:
+            if len(data) == 1:
+                self.write_byte(reg, data[0])
+                return
+            entry = REGISTERS.get(reg)
+            if entry is None:
+                self._refuse(reg, data, "not a register of the board")
+            elif len(data) not in entry[1]:
+                self._refuse(reg, data, f"{entry[0]}: {len(data)} data bytes")
+            elif b.REG_SERVO + 1 <= reg <= b.REG_SERVO + 6:
                 raw = (data[0] << 8) | data[1]
-                self._move({reg - b.REG_SERVO: raw}, (data[2] << 8) | data[3])
-            elif reg == b.REG_SIX_TIME and len(data) == 2:
+                self._move(reg, data, {reg - b.REG_SERVO: raw}, (data[2] << 8) | data[3])
+            elif reg == b.REG_SIX_TIME:
                 self.six_time_ms = (data[0] << 8) | data[1]
-            elif reg == b.REG_SIX and len(data) in (12, 14):
+            elif reg == b.REG_SIX:
                 if len(data) == 14:  # serial: the time follows the positions
                     self.six_time_ms = (data[12] << 8) | data[13]
                 raws = {i + 1: (data[2 * i] << 8) | data[2 * i + 1] for i in range(6)}
-                self._move(raws, self.six_time_ms)
-            elif reg == b.REG_RGB and len(data) == 3:
+                self._move(reg, data, raws, self.six_time_ms)
+            elif reg == b.REG_RGB:
                 self.rgb = tuple(data)
-            elif len(data) == 1:
-                self.write_byte(reg, data[0])
 
     def write_byte(self, reg: int, value: int) -> None:
         """A one-byte register write (buzzer, torque, read/ping/version requests)."""
         value = int(value) & 0xFF
         with self.lock:
             now = self.clock.now()
-            if reg == b.REG_BUZZER:
+            entry = REGISTERS.get(reg)
+            if entry is None:
+                self._refuse(reg, (value,), "not a register of the board")
+            elif 1 not in entry[1]:
+                self._refuse(reg, (value,), f"{entry[0]}: 1 data byte")
+            elif reg == b.REG_BUZZER:
+                if not (value <= b.BUZZER_MAX_STEPS or value == b.BUZZER_CONTINUOUS):
+                    self._refuse(reg, (value,), f"buzzer code {value}")
+                    return
                 self.buzzer = value
+                self.buzzer_until = (math.inf if value == b.BUZZER_CONTINUOUS
+                                     else now + value / 10.0)
                 self.log.buzzer.append((now, value))
             elif reg == b.REG_TORQUE:
+                if value not in (0, 1):
+                    self._refuse(reg, (value,), f"torque value {value}")
+                    return
+                if bool(value) != self.torque:  # limp or holding: a move under way ends here
+                    for sid in sv.SERVO_IDS:
+                        s = self.servos[sid]
+                        s.raw, s.moving = self._position(sid, now), False
                 self.torque = bool(value)
                 self.log.torque.append((now, bool(value)))
             elif b.REG_READ + 1 <= reg <= b.REG_READ + 6:

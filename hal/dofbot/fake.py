@@ -11,7 +11,8 @@ each servo moves linearly from where it is to its new target over the command's 
 the largest travel / ``speed_dps`` (at least ``min_move_s``; the gripper at least ``gripper_s``).
 A motion is done when its time is over; one whose servos a later command retargets before
 then is *superseded* and one still running at a ``stop()`` (or an alarm that ``clear_alarms``
-clears) is *cancelled*: ``is_done`` raises ``ArmError`` saying which, as the driver does.
+clears) is *cancelled*: ``is_done`` raises ``MotionInterrupted`` (sent, not executed) saying
+which, as the driver does.
 ``joints()``/``pose()`` read back the true interpolated angles at the clock's time
 (``angles()``), as the board's read-back does. Every command is
 recorded (``commands``, as ``hal.fake.FakeCommand``). Faults on demand, as ``hal.fake.FakeArm``:
@@ -31,7 +32,7 @@ from hal.clock import Clock, ManualClock
 from hal.dofbot.kinematics import DofbotKinematics
 from hal.errors import (
     AlarmError,
-    ArmError,
+    MotionInterrupted,
     NotRespondingError,
     NotSupportedError,
     UnreachableError,
@@ -286,21 +287,23 @@ class FakeDofbot(Arm):
 
     def is_done(self, motion: Motion) -> bool:
         """True once the motion's time is over; ``AlarmError`` while an alarm is active;
-        ``ArmError`` for a motion superseded by a later one or cancelled by ``stop()``."""
+        ``MotionInterrupted`` for a motion superseded by a later one or cancelled by
+        ``stop()``."""
         self._check("is_done")
         self._advance()
         if self._alarms:
             raise AlarmError(self.alarms_now())
         later = self._superseded.get(motion.index)
         if later is not None:
-            raise ArmError(f"{motion.kind} (motion {motion.index}) was superseded by motion "
-                           f"{later}: the DOFBOT has no queue, a new command retargets the "
-                           "servos it addresses")
+            raise MotionInterrupted(
+                f"{motion.kind} (motion {motion.index}) was superseded by motion {later}: the "
+                "DOFBOT has no queue, a new command retargets the servos it addresses")
         if motion.epoch != self._epoch:
             end = self._ends.get(motion.index, math.inf)
             if end <= self._stopped_at.get(motion.epoch, -math.inf) + 1e-9:
                 return True  # it had finished before the stop
-            raise ArmError(f"{motion.kind} (motion {motion.index}) was cancelled by stop()")
+            raise MotionInterrupted(
+                f"{motion.kind} (motion {motion.index}) was cancelled by stop()")
         if self._stalled_at is not None:
             return False
         return self.clock.now() >= self._ends.get(motion.index, math.inf) - 1e-9
