@@ -29,7 +29,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from armsm.servo import wrist_from_corners
-from hal.dofbot.kinematics import DofbotKinematics, hand_eye_matrix, hand_eye_pair
+from hal.dofbot.kinematics import DofbotKinematics, hand_eye_pair
 from hal.errors import UnreachableError
 
 if TYPE_CHECKING:
@@ -66,8 +66,7 @@ def locate(config: TrackConfig, kin: DofbotKinematics, joints: Sequence[float],
     """Pixel + depth (mm along the optical axis) -> camera point (intrinsics) -> arm frame (FK
     of the servo angles ``joints`` (deg) and the hand-eye transform; or the 4 x 4 ``camera``
     pose, mm, when given) -> grasp point (offsets, z correction)."""
-    cam = camera if camera is not None else kin.camera_matrix(
-        joints, hand_eye_matrix(config.hand_eye_rx_deg, config.hand_eye_t_mm))
+    cam = camera if camera is not None else kin.camera_matrix(joints, config.hand_eye())
     return locate_at(config, hand_eye_pair(cam), pixel, depth_mm)
 
 

@@ -94,6 +94,11 @@ class TrackConfig:
     hand_eye_rx_deg: float = -90.0
     #: hand-eye transform: translation (mm, gripping-point frame)
     hand_eye_t_mm: tuple[float, float, float] = (0.0, -90.0, 50.0)
+    #: hand-eye transform: a full rotation (its 9 entries row by row; the columns are the
+    #: optical frame's axes in the gripping-point frame), e.g. from ``armsm calibrate
+    #: hand-eye`` (``armsm track --hand-eye``); when set it replaces ``hand_eye_rx_deg``
+    hand_eye_rotation: tuple[float, float, float, float, float, float, float, float,
+                             float] | None = None
     #: added to the arm-frame point (mm, DOFBOT frame; the seed's per-unit offsets)
     offset_mm: tuple[float, float, float] = (-11.0, -3.9, -41.4)
     #: z correction ``(hypot(x, y) - z_ref_radius_mm) * z_gain`` (mm): its reference radius
@@ -170,6 +175,13 @@ class TrackConfig:
         if not 0 <= lo < hi:
             raise ConfigError(f"distance_mm must be (min, max) with 0 <= min < max, got "
                               f"{self.distance_mm!r}")
+        if self.hand_eye_rotation is not None:
+            r = np.array(self.hand_eye_rotation, dtype=float)
+            r = r.reshape(3, 3) if r.size == 9 else r
+            if r.shape != (3, 3) or not np.all(np.isfinite(r)) or \
+                    np.abs(r.T @ r - np.eye(3)).max() > 1e-6 or np.linalg.det(r) < 0:
+                raise ConfigError("hand_eye_rotation must be a rotation matrix's 9 entries, "
+                                  "row by row (orthonormal, det +1)")
         for name in ("centre_tol_px", "decide_tol_px", "settle_s", "still_mm_s",
                      "still_axial_mm_s", "still_sigmas", "tag_lost_s", "camera_timeout_s"):
             if not getattr(self, name) > 0:
@@ -206,6 +218,27 @@ class TrackConfig:
         )
         kw.update(overrides)
         return cls(**kw)
+
+    def hand_eye(self) -> np.ndarray:
+        """The hand-eye transform (4 x 4, mm): the optical frame in the gripping-point frame,
+        rotation ``hand_eye_rotation`` (or Rx(``hand_eye_rx_deg``)), translation
+        ``hand_eye_t_mm``."""
+        from hal.dofbot.kinematics import hand_eye_matrix
+
+        m = hand_eye_matrix(self.hand_eye_rx_deg, self.hand_eye_t_mm)
+        if self.hand_eye_rotation is not None:
+            m[:3, :3] = np.array(self.hand_eye_rotation, dtype=float).reshape(3, 3)
+        return m
+
+    def with_hand_eye(self, matrix: np.ndarray) -> TrackConfig:
+        """This configuration with the hand-eye transform ``matrix`` (4 x 4, mm; e.g.
+        ``calib.handeye.load_hand_eye``) in place of its hand-eye numbers."""
+        import dataclasses
+
+        m = np.asarray(matrix, dtype=float)
+        return dataclasses.replace(
+            self, hand_eye_rotation=tuple(float(v) for v in m[:3, :3].ravel()),
+            hand_eye_t_mm=tuple(float(v) for v in m[:3, 3]))
 
     def intrinsics(self) -> np.ndarray:
         """The camera matrix K (3 x 3, px) of ``camera``."""

@@ -12,6 +12,8 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+import numpy as np
+
 from hal.dofbot.kinematics import DofbotKinematics, camera_pose, hand_eye_matrix, hand_eye_pair
 
 #: a camera pose: (rotation rows ((r00, r01, r02), ...), origin (x, y, z) mm), arm frame
@@ -25,10 +27,13 @@ class WristCamera:
     (fx, fy, cx, cy px)."""
 
     def __init__(self, kin: DofbotKinematics, hand_eye_rx_deg: float,
-                 hand_eye_t_mm: Sequence[float], camera: Sequence[float]) -> None:
+                 hand_eye_t_mm: Sequence[float], camera: Sequence[float],
+                 hand_eye: np.ndarray | None = None) -> None:
         self.kin = kin
-        #: the hand-eye transform (4 x 4, mm) and the same as a plain-float pair
-        self.hand_eye = hand_eye_matrix(hand_eye_rx_deg, tuple(hand_eye_t_mm))
+        #: the hand-eye transform (4 x 4, mm; ``hand_eye`` when given, replacing the two
+        #: numbers) and the same as a plain-float pair
+        self.hand_eye = hand_eye_matrix(hand_eye_rx_deg, tuple(hand_eye_t_mm)) \
+            if hand_eye is None else np.array(hand_eye, dtype=float)
         self.hand_eye_pair = hand_eye_pair(self.hand_eye)
         self.intrinsics = tuple(float(v) for v in camera)
 

@@ -74,6 +74,13 @@ class ArmCalibrationError(CalibrationError):
     """An arm-made calibration that cannot be made or is refused (one line, naming why)."""
 
 
+def _pinhole_only(camera: CameraModel) -> None:
+    """Refuse a fisheye lens model: this solver projects with ``cv2.projectPoints``."""
+    if getattr(camera, "fisheye", False):
+        raise ArmCalibrationError("the arm calibration takes plumb_bob or rational_polynomial "
+                                  "intrinsics, not distortion_model equidistant (fisheye)")
+
+
 # ---------------------------------------------------------------------------------------------
 # Geometry
 # ---------------------------------------------------------------------------------------------
@@ -319,6 +326,7 @@ def solve_camera(poses: Sequence[Sequence[float]] | np.ndarray,
 
     poses = np.asarray(poses, float).reshape(-1, 4)
     corners = np.asarray(corners, float).reshape(-1, 4, 2)
+    _pinhole_only(camera)
     _check_inputs(poses, corners, size_mm)
     if not math.isfinite(dz_mm):
         raise ArmCalibrationError(f"the tag's height on the end effector must be finite, "
@@ -411,6 +419,7 @@ def locate_table_tags(observations: dict[int, Sequence[np.ndarray]], camera: Cam
     are left out."""
     from scipy.optimize import least_squares
 
+    _pinhole_only(camera)
     k = np.asarray(camera.camera_matrix, float)
     dist = np.asarray(camera.distortion, float).ravel()
     rvec, tvec = rt_from_pose(r_wc, t_wc)
@@ -642,6 +651,7 @@ def calibrate_with_arm(samples: Sequence[PoseSample], camera: CameraModel,
     (None: the table height from the table tags' sizes, a few mm at best); ``skipped``: (pose
     name, reason) of poses not visited, for the report. Raises ``ArmCalibrationError`` when no
     calibration can be made; the quality bound is ``check_arm_calibration``'s."""
+    _pinhole_only(camera)
     if not samples:
         raise ArmCalibrationError("no pose was visited (every one skipped or the run ended "
                                   "first): nothing to calibrate from")

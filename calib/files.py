@@ -41,6 +41,10 @@ def rectified_camera_matrix(cam: CameraModel) -> np.ndarray:
     d = np.asarray(cam.distortion, dtype=float).ravel()
     if not np.any(d):
         return k.copy()
+    if cam.fisheye:  # balance 0: every pixel of the rectified image valid, as alpha 0 above
+        new = cv2.fisheye.estimateNewCameraMatrixForUndistortRectify(
+            k, d, (int(cam.width), int(cam.height)), np.eye(3), balance=0.0)
+        return np.asarray(new, dtype=float)
     new, _ = cv2.getOptimalNewCameraMatrix(k, d, (int(cam.width), int(cam.height)), 0.0)
     return np.asarray(new, dtype=float)
 
@@ -56,7 +60,7 @@ def camera_to_dict(cam: CameraModel) -> dict:
         "image_height": int(cam.height),
         "camera_name": cam.name,
         "camera_matrix": {"rows": 3, "cols": 3, "data": [float(v) for v in k.ravel()]},
-        "distortion_model": "plumb_bob" if d.size <= 5 else "rational_polynomial",
+        "distortion_model": cam.distortion_model,
         "distortion_coefficients": {"rows": 1, "cols": int(d.size),
                                     "data": [float(v) for v in d]},
         "rectification_matrix": {"rows": 3, "cols": 3,

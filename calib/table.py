@@ -87,14 +87,40 @@ class Layout:
     table_z_mm: float = 0.0
 
 
+def _num(v: object, what: str, *, positive: bool = False) -> float:
+    """A finite YAML number (not a string or a boolean); ``ValueError`` naming ``what``."""
+    if not _finite_number(v):
+        raise ValueError(f"{what} must be a finite number, not {v!r}")
+    if positive and not v > 0:
+        raise ValueError(f"{what} must be > 0, not {v!r}")
+    return float(v)
+
+
+def _finite_number(v: object) -> bool:
+    """A YAML number (not a boolean) that is a finite float (a huge integer is not)."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return False
+    try:
+        return math.isfinite(float(v))
+    except OverflowError:
+        return False
+
+
+def _tag_id(v: object, what: str) -> int:
+    if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+        raise ValueError(f"{what} must be a tag id (an integer >= 0), not {v!r}")
+    return v
+
+
 def layout_from_dict(doc: object, source: str = "layout") -> Layout:
-    """Validate and convert a layout document (see the module docstring of ``calib``)."""
+    """Validate and convert a layout document (see the module docstring of ``calib``): every
+    number finite, sizes > 0, ids integers listed once, the family a known one."""
+    from vision.families import FAMILIES
+
     if not isinstance(doc, dict):
         raise CalibrationFileError(f"{source}: not a YAML mapping")
     try:
-        size = float(doc.get("tag_size_mm", 30.0))
-        if not size > 0:
-            raise ValueError("tag_size_mm must be > 0")
+        size = _num(doc.get("tag_size_mm", 30.0), "tag_size_mm", positive=True)
         tags: dict[int, LayoutTag] = {}
         items = doc.get("tags")
         if not isinstance(items, list) or not items:
@@ -105,22 +131,24 @@ def layout_from_dict(doc: object, source: str = "layout") -> Layout:
             for key in ("id", "x_mm", "y_mm"):
                 if key not in t:
                     raise ValueError(f"tags[{i}] has no {key!r}")
-            tag = LayoutTag(int(t["id"]), float(t["x_mm"]), float(t["y_mm"]),
-                            float(t.get("yaw_deg", 0.0)), float(t.get("size_mm", size)))
-            if not all(map(math.isfinite, (tag.x_mm, tag.y_mm, tag.yaw_deg, tag.size_mm))):
-                raise ValueError(f"tags[{i}] has a non-finite value")
+            tag = LayoutTag(_tag_id(t["id"], f"tags[{i}].id"),
+                            _num(t["x_mm"], f"tags[{i}].x_mm"),
+                            _num(t["y_mm"], f"tags[{i}].y_mm"),
+                            _num(t.get("yaw_deg", 0.0), f"tags[{i}].yaw_deg"),
+                            _num(t.get("size_mm", size), f"tags[{i}].size_mm", positive=True))
             if tag.id in tags:
                 raise ValueError(f"tag {tag.id} is listed twice")
             tags[tag.id] = tag
         origin = doc.get("origin")
         reference = doc.get("reference")
         for name, tid in (("origin", origin), ("reference", reference)):
-            if tid is not None and int(tid) not in tags:
+            if tid is not None and _tag_id(tid, name) not in tags:
                 raise ValueError(f"{name} tag {tid} is not in the tags list")
-        return Layout(tags, str(doc.get("family", "tag36h11")), size,
-                      None if origin is None else int(origin),
-                      None if reference is None else int(reference),
-                      float(doc.get("table_z_mm", 0.0)))
+        family = doc.get("family", "tag36h11")
+        if family not in FAMILIES:
+            raise ValueError(f"family {family!r} is not one of {', '.join(FAMILIES)}")
+        return Layout(tags, family, size, origin, reference,
+                      _num(doc.get("table_z_mm", 0.0), "table_z_mm"))
     except (TypeError, ValueError) as exc:
         raise CalibrationFileError(f"{source}: {exc}") from None
 
@@ -139,6 +167,16 @@ def load_layout(path: str | Path) -> Layout:
 # ---------------------------------------------------------------------------------------------
 # Calibrations
 # ---------------------------------------------------------------------------------------------
+def tag_yaws_deg(corners_mm: np.ndarray) -> np.ndarray:
+    """Yaws (N, deg, CCW from above, from arm +x) of tags from their 4 corners already mapped
+    to the table (N x 4 x 2 mm, AprilTag order): ``TableCalibration.yaw_deg`` after the
+    mapping, for N tags at once."""
+    c = np.asarray(corners_mm, float).reshape(-1, 4, 2)
+    ex = (c[:, 1] - c[:, 0]) + (c[:, 2] - c[:, 3])
+    ey = (c[:, 3] - c[:, 0]) + (c[:, 2] - c[:, 1])
+    return np.degrees(np.arctan2(ex[:, 1] - ey[:, 0], ex[:, 0] + ey[:, 1]))
+
+
 @dataclass
 class Residual:
     """Located minus known position of a layout tag (mm)."""
@@ -185,11 +223,8 @@ class TableCalibration:
         """Yaw (deg, CCW from above, from arm +x) of a tag from its 4 image corners (AprilTag
         order): the mean direction of its two +x edges and of its two +y edges turned by -90
         degrees, all mapped to the table first."""
-        c = self.pixel_to_table(np.asarray(corners, float)[:4], height_mm)
-        ex = (c[1] - c[0]) + (c[2] - c[3])
-        ey = (c[3] - c[0]) + (c[2] - c[1])
-        v = ex + np.array([ey[1], -ey[0]])
-        return math.degrees(math.atan2(v[1], v[0]))
+        return float(tag_yaws_deg(self.pixel_to_table(np.asarray(corners, float)[:4],
+                                                      height_mm))[0])
 
     def check_image_size(self, size: tuple[int, int]) -> None:
         if tuple(size) != tuple(self.image_size):
@@ -281,6 +316,8 @@ class ProjectiveCalibration(TableCalibration):
         import cv2  # OpenCV where it is used: ``armsm graph`` loads this module, maps nothing
 
         k = self.camera.camera_matrix
+        if self.camera.fisheye:  # the lens model's own inverse (hal.camerainfo)
+            return self.camera.undistort_points(pts, k)
         return cv2.undistortPoints(pts.reshape(-1, 1, 2), k, self.camera.distortion,
                                    P=k).reshape(-1, 2)
 
@@ -317,6 +354,8 @@ class ProjectiveCalibration(TableCalibration):
         import cv2
 
         pc = (p - self.t_wc) @ self.R_wc
+        if self.camera.fisheye:
+            return self.camera.project(pc)
         uv, _ = cv2.projectPoints(pc.reshape(-1, 1, 3), np.zeros(3), np.zeros(3),
                                   self.camera.camera_matrix, self.camera.distortion)
         return uv.reshape(-1, 2)
@@ -435,13 +474,15 @@ def _projective(detections: Sequence, layout: Layout, image_size: tuple[int, int
         raise CalibrationError("the tag corners do not determine a homography (collinear?)")
     cal.H = h / h[2, 2]
     if camera is not None:
-        ok, rvec, tvec = cv2.solvePnP(obj_w.reshape(-1, 1, 3), img_px.reshape(-1, 1, 2),
-                                      camera.camera_matrix, camera.distortion,
-                                      flags=cv2.SOLVEPNP_IPPE)
+        # OpenCV's PnP knows no fisheye model: solve it on the undistorted pixels
+        pnp_px, pnp_d = ((ideal, np.zeros(5)) if camera.fisheye
+                         else (img_px, camera.distortion))
+        ok, rvec, tvec = cv2.solvePnP(obj_w.reshape(-1, 1, 3), pnp_px.reshape(-1, 1, 2),
+                                      camera.camera_matrix, pnp_d, flags=cv2.SOLVEPNP_IPPE)
         if not ok:
             raise CalibrationError("cannot solve the camera pose from the tags")
-        rvec, tvec = cv2.solvePnPRefineLM(obj_w.reshape(-1, 1, 3), img_px.reshape(-1, 1, 2),
-                                          camera.camera_matrix, camera.distortion, rvec, tvec)
+        rvec, tvec = cv2.solvePnPRefineLM(obj_w.reshape(-1, 1, 3), pnp_px.reshape(-1, 1, 2),
+                                          camera.camera_matrix, pnp_d, rvec, tvec)
         r_cw, _ = cv2.Rodrigues(rvec)
         cal.R_wc = r_cw.T
         cal.t_wc = (-r_cw.T @ tvec).ravel()
@@ -458,52 +499,144 @@ def save_table(path: str | Path, cal: TableCalibration) -> None:
 
 
 def _mat(doc: dict, key: str, shape: tuple[int, ...], path: str) -> np.ndarray:
+    if not isinstance(doc, dict):
+        raise CalibrationFileError(f"{path}: field {key!r}: its section is not a mapping")
     try:
-        m = np.asarray(doc[key], float)
+        raw = doc[key]
     except KeyError:
         raise CalibrationFileError(f"{path}: missing field {key!r}") from None
-    except (TypeError, ValueError):
+    if _has_non_number(raw):
+        raise CalibrationFileError(f"{path}: field {key!r} is not numeric")
+    try:
+        m = np.asarray(raw, float)
+    except (TypeError, ValueError, OverflowError):
         raise CalibrationFileError(f"{path}: field {key!r} is not numeric") from None
     if m.shape != shape or not np.all(np.isfinite(m)):
         raise CalibrationFileError(f"{path}: field {key!r} must be finite with shape {shape}")
     return m
 
 
+def _has_non_number(v: object) -> bool:
+    """Whether a YAML value holds anything but numbers (strings, booleans, None, mappings)."""
+    if isinstance(v, (list, tuple)):
+        return any(_has_non_number(x) for x in v)
+    return isinstance(v, bool) or not isinstance(v, (int, float))
+
+
+def _number(doc: dict, key: str, path: str, *, positive: bool = False) -> float:
+    v = doc.get(key)
+    if not _finite_number(v):
+        raise CalibrationFileError(f"{path}: field {key!r} must be a finite number, not {v!r}")
+    if positive and not v > 0:
+        raise CalibrationFileError(f"{path}: field {key!r} must be > 0, not {v!r}")
+    return float(v)
+
+
+def _rotation(doc: dict, key: str, path: str) -> np.ndarray:
+    """A 3 x 3 rotation matrix: orthonormal (to 1e-6) with determinant +1."""
+    r = _mat(doc, key, (3, 3), path)
+    if np.abs(r).max() > 1 + 1e-6 or not np.allclose(r.T @ r, np.eye(3), atol=1e-6) \
+            or np.linalg.det(r) < 0:
+        raise CalibrationFileError(f"{path}: field {key!r} is not a rotation (orthonormal, "
+                                   "determinant +1)")
+    return r
+
+
 def load_table(path: str | Path) -> TableCalibration:
-    """Read and validate a table calibration file."""
+    """Read and validate a table calibration file: every field's type, shape and range (finite
+    numbers, positive sizes and scales, an invertible homography, a rotation that is one), and
+    that the file is complete (a camera with its pose, residuals matching their summary);
+    ``CalibrationFileError`` names the file and the field."""
     p = str(path)
     doc = read_yaml(path)
     if not isinstance(doc, dict) or "armsm_table_version" not in doc:
         raise CalibrationFileError(f"{p}: not an armsm table calibration file")
-    if doc["armsm_table_version"] != TABLE_FILE_VERSION:
+    if isinstance(doc["armsm_table_version"], bool) \
+            or doc["armsm_table_version"] != TABLE_FILE_VERSION:
         raise CalibrationFileError(f"{p}: table file version {doc['armsm_table_version']!r}, "
                                    f"this armsm reads version {TABLE_FILE_VERSION}")
     for key in ("method", "image_width", "image_height", "table_z_mm", "layout"):
         if key not in doc:
             raise CalibrationFileError(f"{p}: missing field {key!r}")
+    if doc["method"] not in METHODS:
+        raise CalibrationFileError(f"{p}: unknown method {doc['method']!r}")
+    for key in ("image_width", "image_height"):
+        v = doc[key]
+        if isinstance(v, bool) or not isinstance(v, int) or not 0 < v <= 100_000:
+            raise CalibrationFileError(f"{p}: field {key!r} must be an image size in pixels "
+                                       f"(1 to 100000), not {v!r}")
     layout = layout_from_dict(doc["layout"], f"{p} (layout)")
-    size = (int(doc["image_width"]), int(doc["image_height"]))
-    z = float(doc["table_z_mm"])
-    residuals = [Residual(int(r["id"]), float(r["dx_mm"]), float(r["dy_mm"]))
-                 for r in doc.get("residuals", [])]
+    size = (doc["image_width"], doc["image_height"])
+    z = _number(doc, "table_z_mm", p)
+    residuals = _residuals_from(doc, p)
+    ids = [r.id for r in residuals]
+    if len(set(ids)) != len(ids) or not set(ids) <= set(layout.tags):
+        raise CalibrationFileError(f"{p}: the residuals' tag ids {ids} are not distinct tags "
+                                   f"of the layout {sorted(layout.tags)}")
     if doc["method"] == "seed":
         s = doc.get("seed")
         if not isinstance(s, dict):
             raise CalibrationFileError(f"{p}: missing field 'seed'")
+        mm_per_px = float(_mat(s, "mm_per_px", (), p))
+        dilation = _mat(s, "dilation", (2,), p)
+        if not mm_per_px > 0:
+            raise CalibrationFileError(f"{p}: field 'mm_per_px' must be > 0, not {mm_per_px}")
+        if not np.all(dilation > 0):
+            raise CalibrationFileError(f"{p}: field 'dilation' must be two numbers > 0, not "
+                                       f"{[float(v) for v in dilation]}")
         return SeedCalibration(size, z, layout, residuals,
-                               origin_px=tuple(_mat(s, "origin_px", (2,), p)),
-                               origin_mm=tuple(_mat(s, "origin_mm", (2,), p)),
-                               mm_per_px=float(_mat(s, "mm_per_px", (), p)),
-                               dilation=tuple(_mat(s, "dilation", (2,), p)))
-    if doc["method"] != "projective":
-        raise CalibrationFileError(f"{p}: unknown method {doc['method']!r}")
-    cal = ProjectiveCalibration(size, z, layout, residuals, H=_mat(doc, "homography", (3, 3), p))
+                               origin_px=tuple(float(v) for v in _mat(s, "origin_px", (2,), p)),
+                               origin_mm=tuple(float(v) for v in _mat(s, "origin_mm", (2,), p)),
+                               mm_per_px=mm_per_px,
+                               dilation=tuple(float(v) for v in dilation))
+    h = _mat(doc, "homography", (3, 3), p)
+    scale = float(np.abs(h).max())
+    det = float(np.linalg.det(h / scale)) if scale > 0 else 0.0  # scaled: no overflow
+    if not (math.isfinite(det) and abs(det) > 1e-12):
+        raise CalibrationFileError(f"{p}: field 'homography' is singular (not a plane mapping)")
+    cal = ProjectiveCalibration(size, z, layout, residuals, H=h)
     if "camera" in doc:
         cal.camera = camera_from_dict(doc["camera"], f"{p} (camera)")
+        if (cal.camera.width, cal.camera.height) != size:
+            raise CalibrationFileError(f"{p}: the camera is {cal.camera.width}x"
+                                       f"{cal.camera.height}, the table calibration "
+                                       f"{size[0]}x{size[1]}")
     if "camera_pose" in doc:
         pose = doc["camera_pose"]
-        cal.R_wc = _mat(pose, "R_wc", (3, 3), p)
+        if not isinstance(pose, dict):
+            raise CalibrationFileError(f"{p}: field 'camera_pose' must be a mapping with R_wc "
+                                       "and t_wc_mm")
+        cal.R_wc = _rotation(pose, "R_wc", p)
         cal.t_wc = _mat(pose, "t_wc_mm", (3,), p)
         if cal.camera is None:
             raise CalibrationFileError(f"{p}: a camera_pose needs the camera intrinsics")
+    elif cal.camera is not None:
+        raise CalibrationFileError(f"{p}: missing field 'camera_pose' (a projective calibration "
+                                   "with the camera has its pose; truncated file?)")
     return cal
+
+
+def _residuals_from(doc: dict, p: str) -> list[Residual]:
+    """The file's residuals, checked against its ``max_residual_mm`` when that is given."""
+    items = doc.get("residuals", [])
+    if not isinstance(items, list):
+        raise CalibrationFileError(f"{p}: field 'residuals' must be a list")
+    out = []
+    for i, r in enumerate(items):
+        if not isinstance(r, dict):
+            raise CalibrationFileError(f"{p}: residuals[{i}] is not a mapping")
+        tid = r.get("id")
+        if isinstance(tid, bool) or not isinstance(tid, int):
+            raise CalibrationFileError(f"{p}: residuals[{i}].id must be an integer tag id")
+        out.append(Residual(tid, _number(r, "dx_mm", f"{p}: residuals[{i}]"),
+                            _number(r, "dy_mm", f"{p}: residuals[{i}]")))
+    errors = [r.error_mm for r in out]
+    for key, value in (("max_residual_mm", max(errors, default=0.0)),
+                       ("rms_residual_mm", math.sqrt(sum(e * e for e in errors) / len(errors))
+                        if errors else 0.0)):
+        if key in doc:
+            stated = _number(doc, key, p)
+            if abs(stated - value) > 1e-3 + 1e-4 * abs(stated):
+                raise CalibrationFileError(f"{p}: the residuals ({value:.4f} mm) do not match "
+                                           f"{key} {stated} (truncated or edited file?)")
+    return out

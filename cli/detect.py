@@ -7,12 +7,12 @@ OpenCV camera frame, tag frame x right, y up, z out of the face (see ``vision.de
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import click
 
+from cli.options import POSITIVE, Finite, to_json
 from vision.families import FAMILIES
 
 if TYPE_CHECKING:  # the detector, numpy and OpenCV load when a command detects
@@ -69,21 +69,33 @@ def _text_line(det: TagDetection) -> str:
 @click.argument("images", nargs=-1, required=True, metavar="IMAGE...")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document (a list per image).")
 @click.option("--family", type=click.Choice(FAMILIES), default="tag36h11", show_default=True)
-@click.option("--decimate", type=float, default=2.0, show_default=True,
+@click.option("--decimate", type=Finite(min=1.0), default=2.0, show_default=True,
               help="quad_decimate: 1 = full resolution (finds smaller tags, slower).")
-@click.option("--sigma", type=float, default=0.0, show_default=True, help="quad_sigma blur, px.")
-@click.option("--sharpening", type=float, default=0.25, show_default=True,
+@click.option("--sigma", type=Finite(min=0.0), default=0.0, show_default=True,
+              help="quad_sigma blur, px.")
+@click.option("--sharpening", type=Finite(min=0.0), default=0.25, show_default=True,
               help="decode_sharpening.")
 @click.option("--no-refine-edges", is_flag=True, help="Do not snap edges to image gradients.")
 @click.option("--camera", "camera_file", type=str, default=None, metavar="FILE",
               help="ROS camera_calibration YAML (intrinsics) for a pose; needs --tag-size.")
-@click.option("--tag-size", "tag_size_mm", type=float, default=None, metavar="MM",
+@click.option("--tag-size", "tag_size_mm", type=POSITIVE, default=None, metavar="MM",
               help="Black-square edge of the tag, mm; needs --camera.")
+@click.option("--overlay", "overlay_path", default=None, metavar="FILE.png",
+              help="Also draw the tags found (outline, corners 0 and 1, id) on the image "
+                   "(one IMAGE).")
 def detect(images: tuple[str, ...], as_json: bool, family: str, decimate: float, sigma: float,
            sharpening: float, no_refine_edges: bool, camera_file: str | None,
-           tag_size_mm: float | None) -> None:
+           tag_size_mm: float | None, overlay_path: str | None) -> None:
     """Detect AprilTags in IMAGE files (pixels: OpenCV pixel-centre convention; pose: mm)."""
     import numpy as np
+
+    from cli.calibrate import check_overlay
+    from cli.options import check_outputs
+
+    if overlay_path is not None and len(images) != 1:
+        raise click.UsageError("--overlay draws one image: give one IMAGE")
+    check_overlay(overlay_path)
+    check_outputs({"--overlay": overlay_path}, [*images, camera_file])
 
     from calib.files import load_camera
     from vision.detect import DetectorConfig, TagDetector
@@ -108,6 +120,11 @@ def detect(images: tuple[str, ...], as_json: bool, family: str, decimate: float,
             raise ValueError(f"image {path} is {gray.shape[1]}x{gray.shape[0]} but the camera "
                              f"calibration is for {size[0]}x{size[1]}")
         dets = detector.detect(gray, camera=camera, tag_size_mm=tag_size_mm)
+        if overlay_path is not None:
+            from cli.calibrate import write_overlay
+            from vision.overlay import draw_tags
+
+            write_overlay(overlay_path, draw_tags(gray, dets))
         if as_json:
             results.append({"image": path, "tags": [detection_to_dict(d) for d in dets]})
             continue
@@ -115,4 +132,4 @@ def detect(images: tuple[str, ...], as_json: bool, family: str, decimate: float,
         for det in dets:
             click.echo(_text_line(det))
     if as_json:
-        click.echo(json.dumps(results, indent=2))
+        click.echo(to_json(results, indent=2))

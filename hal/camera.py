@@ -25,6 +25,7 @@ from abc import ABC, abstractmethod
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -32,6 +33,9 @@ from hal.atomic import write_text_atomic
 from hal.clock import Clock, SystemClock
 from hal.errors import HalError, UriError
 from hal.uri import DeviceUri, parse_bool
+
+if TYPE_CHECKING:
+    from hal.camerainfo import CameraModel
 
 RECORDING_FORMAT = "armsm-recording"
 RECORDING_VERSION = 1
@@ -99,7 +103,7 @@ class RecordedCamera(Camera):
             self.meta = json.loads(meta_path.read_text())
         except (OSError, ValueError) as exc:
             raise CameraError(f"{meta_path}: unreadable ({exc})") from None
-        if self.meta.get("format") != RECORDING_FORMAT:
+        if not isinstance(self.meta, dict) or self.meta.get("format") != RECORDING_FORMAT:
             raise CameraError(f"{meta_path}: not an armsm recording")
         if self.meta.get("version") != RECORDING_VERSION:
             raise CameraError(f"{meta_path}: recording version {self.meta.get('version')!r}, "
@@ -110,11 +114,20 @@ class RecordedCamera(Camera):
                 for n, line in enumerate(fh, 1):
                     if line.strip():
                         entry = json.loads(line)
-                        if "color" not in entry or "t" not in entry:
+                        if not isinstance(entry, dict) or "color" not in entry \
+                                or "t" not in entry:
                             raise ValueError(f"line {n} lacks 'color' or 't'")
+                        t = entry["t"]
+                        if isinstance(t, bool) or not isinstance(t, (int, float)) \
+                                or not math.isfinite(t) or not isinstance(entry["color"], str):
+                            raise ValueError(f"line {n}: 't' must be a finite number and "
+                                             "'color' a file name")
                         self.entries.append(entry)
         except (OSError, ValueError) as exc:
             raise CameraError(f"{self.dir}/frames.jsonl: {exc}") from None
+        if isinstance(self.meta.get("frames"), int) and self.meta["frames"] != len(self.entries):
+            raise CameraError(f"{self.dir}/frames.jsonl: {len(self.entries)} frames, meta.json "
+                              f"says {self.meta['frames']} (an incomplete recording)")
         self.realtime, self.loop = realtime, loop
         self.clock = clock or SystemClock()
         self._pos = 0
@@ -193,7 +206,7 @@ class OpenCVCamera(Camera):
     """
 
     def __init__(self, source: int | str, *, width: int | None = None, height: int | None = None,
-                 undistort: tuple[np.ndarray, np.ndarray] | None = None,
+                 undistort: tuple[np.ndarray, np.ndarray] | CameraModel | None = None,
                  clock: Clock | None = None, latency_s: float = 0.0) -> None:
         import cv2
 
@@ -222,9 +235,13 @@ class OpenCVCamera(Camera):
             return None
         if self._undistort is not None:
             if self._maps is None:
-                k, d = self._undistort
                 h, w = img.shape[:2]
-                self._maps = cv2.initUndistortRectifyMap(k, d, None, k, (w, h), cv2.CV_16SC2)
+                if isinstance(self._undistort, tuple):
+                    k, d = self._undistort
+                    self._maps = cv2.initUndistortRectifyMap(k, d, None, k, (w, h),
+                                                             cv2.CV_16SC2)
+                else:  # a hal.camerainfo.CameraModel: with its own lens model (fisheye too)
+                    self._maps = self._undistort.undistort_maps(size=(w, h))
             img = cv2.remap(img, *self._maps, cv2.INTER_LINEAR)
         frame = CameraFrame(img, stamp, self._index)
         self._index += 1
@@ -247,7 +264,7 @@ def open_opencv(uri: DeviceUri, clock: Clock | None = None) -> OpenCVCamera:
         from hal.camerainfo import load_camera
 
         cam = load_camera(opts["calibration"])
-        undistort = (cam.camera_matrix, cam.distortion)
+        undistort = cam
     return OpenCVCamera(source, width=opts.get("width"), height=opts.get("height"),
                         undistort=undistort, clock=clock, latency_s=opts.get("latency", 0.0))
 

@@ -67,6 +67,8 @@ def load_scene_file(path: str | os.PathLike) -> dict:
         doc = yaml.safe_load(Path(path).read_text())
     except OSError as exc:
         raise CameraError(f"{name}: cannot read ({exc.strerror or exc})") from None
+    except UnicodeDecodeError:
+        raise CameraError(f"{name}: not a text (YAML) file") from None
     except yaml.YAMLError as exc:
         raise CameraError(f"{name}: not valid YAML ({exc})") from None
     if not isinstance(doc, dict):

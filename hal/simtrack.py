@@ -71,7 +71,8 @@ class TrackWorld:
                  start: tuple[float, ...] | None = None, preset=DOFBOT_PRO_TRACK,
                  kin: DofbotKinematics | None = None, effects=None, seed: int = 0,
                  speed_dps: float = 90.0, table_z_mm: float = 0.0,
-                 latency_s: float = 0.0) -> None:
+                 latency_s: float = 0.0, hand_eye: np.ndarray | None = None,
+                 repeat_sigma_deg: float = 0.0) -> None:
         from vision.render import PinholeCamera
 
         if not latency_s >= 0:
@@ -85,7 +86,16 @@ class TrackWorld:
         self.table_z_mm = table_z_mm
         c = preset.camera
         self.camera_model = PinholeCamera(c.fx, c.fy, c.cx, c.cy, c.width, c.height)
-        self.hand_eye = hand_eye_matrix(preset.hand_eye.rx_deg, preset.hand_eye.t_mm)
+        #: the true hand-eye transform the camera renders with (4 x 4, mm; default the
+        #: preset's): a calibration world hides one that differs from the seed's numbers
+        self.hand_eye = hand_eye_matrix(preset.hand_eye.rx_deg, preset.hand_eye.t_mm) \
+            if hand_eye is None else np.array(hand_eye, dtype=float)
+        if not repeat_sigma_deg >= 0:
+            raise ValueError(f"repeat_sigma_deg must be >= 0, got {repeat_sigma_deg!r}")
+        #: repeatability: each ``move_joints`` lands off by this much (deg, Gaussian per servo
+        #: 1-4, hidden: the read-back reports the commanded angles)
+        self.repeat_sigma_deg = float(repeat_sigma_deg)
+        self._landing = np.zeros(6)
         self.arm = FakeDofbot(clock=self.clock, kin=kin or DofbotKinematics(),
                               start=tuple(start or SIM_FOLLOW), speed_dps=speed_dps)
         self.effects = effects
@@ -93,6 +103,8 @@ class TrackWorld:
         self.held = False
         self._t_block = self.clock.now()
         self._hook_gripper()
+        if self.repeat_sigma_deg > 0:
+            self._hook_moves()
         self.camera = TrackCamera(self)
 
     # -- the block ----------------------------------------------------------------------------
@@ -144,6 +156,18 @@ class TrackWorld:
 
         arm.gripper_angle = gripper_angle  # type: ignore[method-assign]
 
+    def _hook_moves(self) -> None:
+        arm, world = self.arm, self
+        plain = arm.move_joints
+
+        def move_joints(joints):
+            motion = plain(joints)
+            world._landing = np.zeros(6)
+            world._landing[:4] = world.rng.normal(0.0, world.repeat_sigma_deg, 4)
+            return motion
+
+        arm.move_joints = move_joints  # type: ignore[method-assign]
+
     # -- frames -------------------------------------------------------------------------------
     def next_frame(self, capture):
         """Advance the clock to the next frame's delivery and return ``(exposure time,
@@ -191,10 +215,22 @@ class TrackWorld:
         return np.array([[bx, by, z], [bx - h, by - h, z], [bx + h, by - h, z],
                          [bx + h, by + h, z], [bx - h, by + h, z]])
 
+    def true_angles(self) -> tuple[float, ...]:
+        """Where the servos really are (deg): the fake arm's angles plus the repeatability error
+        drawn at the last ``move_joints`` (a fresh one for every command, servos 1-4)."""
+        angles = self.arm.angles()
+        if self.repeat_sigma_deg == 0:
+            return angles
+        return tuple(float(a + e) for a, e in zip(angles, self._landing))
+
+    def camera_pose_now(self) -> np.ndarray:
+        """The wrist camera's true pose now (4 x 4, mm, DOFBOT frame)."""
+        return self.arm.kin.camera_matrix(self.true_angles(), self.hand_eye)
+
     def project(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Pixels (N x 2, no distortion) and depths (N, mm along the optical axis) of DOFBOT-frame
         points seen from the wrist camera at the arm's servo angles now."""
-        cam = self.arm.kin.camera_matrix(self.arm.angles(), self.hand_eye)
+        cam = self.camera_pose_now()
         pc = (np.asarray(points, float) - cam[:3, 3]) @ cam[:3, :3]
         c = self.camera_model
         uv = np.column_stack([c.fx * pc[:, 0] / pc[:, 2] + c.cx, c.fy * pc[:, 1] / pc[:, 2] + c.cy])
@@ -202,8 +238,47 @@ class TrackWorld:
 
     def camera_now(self):
         """The renderer camera at the arm's current servo angles (x-forward world)."""
-        m = self.arm.kin.camera_matrix(self.arm.angles(), self.hand_eye)
+        m = self.camera_pose_now()
         return self.camera_model.with_pose(_TO_FWD @ m[:3, :3], _TO_FWD @ m[:3, 3])
+
+
+#: the calibration world's hidden hand-eye transform (``calibration_world``): the seed's
+#: (Rx(-90 deg), t = (0, -90, 50) mm) turned by about 2.6 deg and moved by 5.4 mm, as a
+#: camera mounted by hand might be
+SIM_TRUE_HAND_EYE_RPY_DEG = (-88.2, 1.1, -1.7)  #: rotation about x, y, z (deg, fixed axes)
+SIM_TRUE_HAND_EYE_T_MM = (2.0, -93.0, 54.0)
+
+
+def true_hand_eye(rpy_deg=SIM_TRUE_HAND_EYE_RPY_DEG, t_mm=SIM_TRUE_HAND_EYE_T_MM) -> np.ndarray:
+    """A hand-eye transform (4 x 4, mm) from fixed-axis rotations about x, y, z (deg, applied
+    in that order: R = Rz Ry Rx) and a translation (mm, gripping-point frame)."""
+    ax, ay, az = (math.radians(v) for v in rpy_deg)
+    rx = np.array([[1, 0, 0], [0, math.cos(ax), -math.sin(ax)], [0, math.sin(ax), math.cos(ax)]])
+    ry = np.array([[math.cos(ay), 0, math.sin(ay)], [0, 1, 0], [-math.sin(ay), 0, math.cos(ay)]])
+    rz = np.array([[math.cos(az), -math.sin(az), 0], [math.sin(az), math.cos(az), 0], [0, 0, 1]])
+    m = np.eye(4)
+    m[:3, :3] = rz @ ry @ rx
+    m[:3, 3] = [float(v) for v in t_mm]
+    return m
+
+
+#: the calibration target: a 40 mm tag (id 3) on a 50 mm block, fixed 260 mm in front
+CALIB_BLOCK = dict(x=0.0, y=260.0, size_mm=50.0, tag_id=3, tag_mm=40.0, yaw_deg=0.0)
+
+
+def calibration_world(seed: int = 0, *, hand_eye: np.ndarray | None = None,
+                      repeat_sigma_deg: float = 0.03, noise_sigma: float = 3.0,
+                      block: Block | None = None, **kw) -> TrackWorld:
+    """The hand-eye calibration's simulator: a fixed tag (``CALIB_BLOCK``), a hidden true
+    hand-eye (default ``true_hand_eye()``, not the seed's), servo repeatability
+    ``repeat_sigma_deg`` (deg per servo, about 0.2 mm at the gripping point) and image noise
+    ``noise_sigma`` (grey levels, plus a slight blur): the detector's corners are noisy too."""
+    from vision.render import Effects
+
+    return TrackWorld(block or Block(**CALIB_BLOCK), seed=seed,
+                      hand_eye=true_hand_eye() if hand_eye is None else hand_eye,
+                      repeat_sigma_deg=repeat_sigma_deg,
+                      effects=Effects(noise_sigma=noise_sigma, blur_sigma_px=0.5), **kw)
 
 
 class TrackFrame:
@@ -359,6 +434,6 @@ class TrackCamera(Camera):
         return TrackFrame(self.world, t, self._exposures - 1)
 
 
-__all__ = ["Block", "ProjectedCamera", "ProjectedCapture", "ProjectedFrame", "ProjectedVision",
-           "TrackCamera",
-           "TrackFrame", "TrackWorld"]
+__all__ = ["CALIB_BLOCK", "Block", "ProjectedCamera", "ProjectedCapture", "ProjectedFrame",
+           "ProjectedVision", "TrackCamera",
+           "TrackFrame", "TrackWorld", "calibration_world", "true_hand_eye"]

@@ -18,8 +18,6 @@ FIX = Path(__file__).resolve().parents[1] / "fixtures" / "recorded"
 IMAGE = str(FIX / "table" / "000000.jpg")
 
 
-
-
 @pytest.fixture(scope="module")
 def truth():
     return hal.open_camera(f"recorded://{FIX / 'table'}").read().truth
@@ -106,3 +104,34 @@ def test_bad_table_file_is_one_line(tmp_path):
     bad.write_text("armsm_table_version: 99\n")
     r = run("locate", IMAGE, "--table", bad)
     assert r.exit_code == 1 and r.output.count("\n") == 1 and "version 99" in r.output
+
+
+def test_detect_and_locate_draw_what_they_found(tmp_path, camera_file):
+    import cv2
+
+    plain = cv2.imread(IMAGE)
+    pic = tmp_path / "tags.png"
+    r = run("detect", IMAGE, "--overlay", pic)
+    assert r.exit_code == 0, r.output
+    drawn = cv2.imread(str(pic))
+    assert drawn.shape == plain.shape and np.mean(drawn != plain) > 0.001
+    green = (drawn[:, :, 1] > 180) & (drawn[:, :, 0] < 60) & (drawn[:, :, 2] < 60)
+    assert green.sum() > 200  # five tag outlines
+    table = tmp_path / "table.yaml"
+    assert run("calibrate", "table", IMAGE, "--layout", "seed", "--camera", camera_file,
+               "-o", table).exit_code == 0
+    located = tmp_path / "located.png"
+    r = run("locate", IMAGE, "--table", table, "--height", 15, "--overlay", located)
+    assert r.exit_code == 0, r.output
+    assert np.mean(cv2.imread(str(located)) != drawn) > 0.001  # rings and mm labels on top
+
+
+@pytest.mark.parametrize("args, message", [
+    (["detect", IMAGE, IMAGE, "--overlay", "x.png"], "one IMAGE"),
+    (["detect", IMAGE, "--overlay", "x.gif"], "must end in .png or .jpg"),
+    (["detect", IMAGE, "--overlay", IMAGE], "refusing to overwrite it"),
+])
+def test_overlay_refusals(args, message, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    r = run(*args)
+    assert r.exit_code == 2 and message in r.output, r.output

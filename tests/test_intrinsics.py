@@ -214,7 +214,8 @@ def test_cli_failure_writes_nothing_and_keeps_an_existing_file(image_dir, tmp_pa
 @pytest.mark.parametrize(("args", "message"), [
     (["--board", "9by6"], "armsm: error: --board '9by6' is not like 9x6"),
     (["--board", "1x6"], "armsm: error: --board '1x6' is not like 9x6"),
-    (["--board", "9x6", "--square", "-3"], "armsm: error: --square must be a positive"),
+    (["--board", "9x6", "--square", "-3"], "armsm: usage error: Invalid value for '--square'"),
+    (["--board", "2x6"], "armsm: error: --board '2x6' is not like 9x6"),
     (["--board", "9x6", "BROKEN"], "armsm: error: cannot read image"),
     (["--board", "9x6", "MISSING"], "armsm: error: cannot read image"),
 ])
@@ -226,6 +227,6 @@ def test_cli_bad_input_is_one_error_line(image_dir, tmp_path, args, message):
     out = tmp_path / "camera.yaml"
     res = run(image_dir / "board00.png", *args, "-o", out)
     assert res.exit_code != 0 and not out.exists()
-    lines = [ln for ln in res.output.splitlines() if ln.startswith("armsm: error:")]
+    lines = [ln for ln in res.output.splitlines() if ln.startswith("armsm: ")]
     assert len(lines) == 1 and lines[0].startswith(message), res.output
     assert "Traceback" not in res.output

@@ -203,7 +203,7 @@ def test_bad_table_files(tilted, tmp_path, edit, message):
     ({"tags": [{"id": 1, "x_mm": 0}]}, "y_mm"),
     ({"tags": [{"id": 1, "x_mm": 0, "y_mm": 0}, {"id": 1, "x_mm": 5, "y_mm": 0}]}, "twice"),
     ({"origin": 7, "tags": [{"id": 1, "x_mm": 0, "y_mm": 0}]}, "origin tag 7"),
-    ({"tags": [{"id": 1, "x_mm": float("nan"), "y_mm": 0}]}, "non-finite"),
+    ({"tags": [{"id": 1, "x_mm": float("nan"), "y_mm": 0}]}, "x_mm must be a finite number"),
     ({"tag_size_mm": -3, "tags": [{"id": 1, "x_mm": 0, "y_mm": 0}]}, "tag_size_mm"),
 ])
 def test_bad_layouts(tmp_path, doc, message):

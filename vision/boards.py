@@ -149,13 +149,17 @@ def render_chessboard(camera: PinholeCamera, board_R_w: np.ndarray,  # noqa: N80
     return gray, _opencv_order(uv.reshape(rows - 1, cols - 1, 2), front)
 
 
-def normalized_coords(k: np.ndarray, dist: Sequence[float], px: np.ndarray) -> np.ndarray:
+def normalized_coords(k: np.ndarray, dist: Sequence[float], px: np.ndarray, *,
+                      fisheye: bool = False) -> np.ndarray:
     """Undistorted normalised image coordinates (N x 2, x/z and y/z in the camera frame) of
-    pixels ``px`` (N x 2, pixel-centre), iterated to 1e-12 (OpenCV 4 and 5)."""
+    pixels ``px`` (N x 2, pixel-centre), iterated to 1e-12 (OpenCV 4 and 5); ``fisheye``: ``dist``
+    is the equidistant model's k1..k4 (``cv2.fisheye``)."""
     pts = np.asarray(px, float).reshape(-1, 1, 2)
     crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 60, 1e-12)
     k, d = np.asarray(k, float), np.asarray(dist, float)
-    if hasattr(cv2, "undistortPointsIter"):  # OpenCV 4.x
+    if fisheye:
+        xy = cv2.fisheye.undistortPoints(pts, k, d, None, None, None, crit)
+    elif hasattr(cv2, "undistortPointsIter"):  # OpenCV 4.x
         xy = cv2.undistortPointsIter(pts, k, d, None, None, crit)
     else:  # OpenCV 5: undistortPoints takes the criteria
         xy = cv2.undistortPoints(pts, k, d, R=None, P=None, criteria=crit)
@@ -181,7 +185,8 @@ def facing_pose(camera: PinholeCamera, center_px: Sequence[float], distance_mm: 
     (distortion included), ``distance_mm`` along the optical axis, facing the camera (board +x
     along image right, +y along image down, before ``rotation_deg(tilt, tilt_axis, roll)``
     is applied in the camera frame)."""
-    xy = normalized_coords(camera.K, camera.dist, center_px)[0]
+    xy = normalized_coords(camera.K, camera.dist, center_px,
+                           fisheye=camera.distortion_model == "equidistant")[0]
     p_c = np.array([xy[0], xy[1], 1.0]) * distance_mm
     r_bc = rotation_deg(tilt_deg, tilt_axis_deg, roll_deg)
     return camera.R_wc @ r_bc, camera.t_wc + camera.R_wc @ p_c

@@ -95,7 +95,8 @@ def overhead_pose(center_mm: Sequence[float], height_mm: float, tilt_deg: float 
 class PinholeCamera:
     """Intrinsics (pixels, pixel-centre principal point), OpenCV distortion k1 k2 p1 p2 k3, image
     size, and pose (``R_wc``: camera axes in world coordinates; ``t_wc``: centre, world mm).
-    The default pose looks straight down at the origin from 500 mm."""
+    The default pose looks straight down at the origin from 500 mm. ``distortion_model``
+    ``"equidistant"`` makes ``dist`` the fisheye (Kannala-Brandt) k1..k4 of ``cv2.fisheye``."""
 
     fx: float
     fy: float
@@ -106,8 +107,14 @@ class PinholeCamera:
     dist: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0)
     R_wc: np.ndarray = field(default_factory=lambda: np.diag([1.0, -1.0, -1.0]))
     t_wc: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, 500.0]))
+    distortion_model: str = "plumb_bob"
 
     def __post_init__(self) -> None:
+        if self.distortion_model not in ("plumb_bob", "rational_polynomial", "equidistant"):
+            raise ValueError(f"distortion_model {self.distortion_model!r} is not plumb_bob, "
+                             "rational_polynomial or equidistant")
+        if self.distortion_model == "equidistant" and len(self.dist) != 4:
+            raise ValueError("the equidistant (fisheye) model takes 4 coefficients k1..k4")
         self.R_wc = np.asarray(self.R_wc, float)
         self.t_wc = np.asarray(self.t_wc, float)
         if not np.allclose(self.R_wc @ self.R_wc.T, np.eye(3), atol=1e-6):
@@ -130,8 +137,13 @@ class PinholeCamera:
         """Pixel coordinates (N x 2, pixel-centre) of world points (N x 3, mm), distortion
         included. Points behind the camera come out as NaN."""
         pc = self.to_camera(np.atleast_2d(points_w))
-        uv, _ = cv2.projectPoints(pc.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), self.K,
-                                  np.asarray(self.dist, float))
+        if self.distortion_model == "equidistant":
+            uv, _ = cv2.fisheye.projectPoints(pc.reshape(-1, 1, 3), np.zeros((1, 1, 3)),
+                                              np.zeros((1, 1, 3)), self.K,
+                                              np.asarray(self.dist, float))
+        else:
+            uv, _ = cv2.projectPoints(pc.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), self.K,
+                                      np.asarray(self.dist, float))
         uv = uv.reshape(-1, 2)
         uv[pc[:, 2] <= 1e-9] = np.nan
         return uv
@@ -139,7 +151,7 @@ class PinholeCamera:
 
 @lru_cache(maxsize=8)
 def _rays_cached(fx: float, fy: float, cx: float, cy: float, w: int, h: int, dist: tuple,
-                 s: int) -> np.ndarray:
+                 s: int, fisheye: bool = False) -> np.ndarray:
     """Unit viewing rays in the camera frame for an s x s supersampled image ((h*s) x (w*s) x 3)."""
     off = (np.arange(s) + 0.5) / s - 0.5
     us = (np.arange(w)[:, None] + off[None, :]).ravel()
@@ -147,7 +159,11 @@ def _rays_cached(fx: float, fy: float, cx: float, cy: float, w: int, h: int, dis
     uu, vv = np.meshgrid(us, vs)
     pts = np.stack([uu.ravel(), vv.ravel()], axis=1).reshape(-1, 1, 2)
     k = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
-    if any(dist):
+    if any(dist) and fisheye:
+        crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 60, 1e-10)
+        xy = cv2.fisheye.undistortPoints(pts, k, np.asarray(dist, float), None, None, None,
+                                         crit).reshape(-1, 2)
+    elif any(dist):
         crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 60, 1e-10)
         dc = np.asarray(dist, float)
         if hasattr(cv2, "undistortPointsIter"):  # OpenCV 4.x
@@ -172,7 +188,8 @@ def camera_rays(camera: PinholeCamera, supersample: int = 1) -> np.ndarray:
     model (intrinsics, size, distortion) and read-only: copy it to change it."""
     return _rays_cached(float(camera.fx), float(camera.fy), float(camera.cx), float(camera.cy),
                         int(camera.width), int(camera.height),
-                        tuple(float(v) for v in camera.dist), int(supersample))
+                        tuple(float(v) for v in camera.dist), int(supersample),
+                        camera.distortion_model == "equidistant")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -481,6 +498,7 @@ def truth_for(scene: Scene, camera: PinholeCamera) -> dict:
         "bricks": bricks,
         "camera": {"fx": camera.fx, "fy": camera.fy, "cx": camera.cx, "cy": camera.cy,
                    "width": camera.width, "height": camera.height, "dist": list(camera.dist),
+                   "distortion_model": camera.distortion_model,
                    "R_wc": camera.R_wc.tolist(), "t_wc": camera.t_wc.tolist()},
         "table_z_mm": scene.table_z_mm,
     }
@@ -499,7 +517,8 @@ def _pick(doc: dict, cls: type, what: str) -> dict:
 
 
 def camera_from_dict(doc: dict) -> PinholeCamera:
-    """A camera from ``{fx, fy, cx, cy, width, height, dist?, pose?}``; ``pose`` is
+    """A camera from ``{fx, fy, cx, cy, width, height, dist?, distortion_model?, pose?}``
+    (``distortion_model``: plumb_bob, rational_polynomial or equidistant); ``pose`` is
     ``{look_at: {eye, target, up?}}`` or ``{overhead: {center, height, tilt_deg?,
     tilt_axis_deg?, roll_deg?}}`` (mm, degrees)."""
     doc = dict(doc)
@@ -509,7 +528,8 @@ def camera_from_dict(doc: dict) -> PinholeCamera:
             raise ValueError(f"camera: missing {key!r}")
     cam = PinholeCamera(float(doc.pop("fx")), float(doc.pop("fy")), float(doc.pop("cx")),
                         float(doc.pop("cy")), int(doc.pop("width")), int(doc.pop("height")),
-                        tuple(float(v) for v in doc.pop("dist", (0, 0, 0, 0, 0))))
+                        tuple(float(v) for v in doc.pop("dist", (0, 0, 0, 0, 0))),
+                        distortion_model=str(doc.pop("distortion_model", "plumb_bob")))
     if doc:
         raise ValueError(f"camera: unknown key(s) {', '.join(sorted(doc))}")
     if pose is None:
