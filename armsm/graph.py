@@ -99,16 +99,49 @@ def dot(cls: type[MachineBase], current: str | None = None) -> str:
             name = s if isinstance(s, str) else s["name"]
             full = prefix + name
             if isinstance(s, dict) and s.get("children"):
-                lines.append(f'{indent}subgraph "cluster_{full}" {{ label="{name}";')
+                lines.append(f'{indent}subgraph "cluster_{full}" {{ label="{name}"; '
+                             f'id="state:{full}";')
                 walk(s["children"], full + SEP, indent + "    ")
                 lines.append(f"{indent}}}")
             else:
                 style = ', style="rounded,filled", fillcolor="#ff9966"' if full in active else ""
-                lines.append(f'{indent}"{full}" [label="{name}"{style}];')
+                lines.append(f'{indent}"{full}" [label="{name}", id="state:{full}"{style}];')
 
     walk(cls.STATES, "", "    ")
     for trig, src, dst in _transitions(cls):
         s = "any" if src == "*" else _leaf(cls, src)
-        lines.append(f'    "{s}" -> "{_leaf(cls, dst)}" [label="{trig}"];')
+        lines.append(f'    "{s}" -> "{_leaf(cls, dst)}" [label="{trig}", '
+                     f'id="edge:{s}:{trig}"];')
     lines.append("}")
     return "\n".join(lines) + "\n"
+
+
+class GraphvizMissing(RuntimeError):
+    """Graphviz's ``dot`` program, which lays out the pictures, is not installed."""
+
+
+#: the picture formats ``render`` makes (Graphviz output formats)
+PICTURES = ("svg", "png")
+
+
+def render(cls: type[MachineBase], fmt: str = "svg", current: str | None = None,
+           timeout_s: float = 20.0) -> bytes:
+    """The diagram of ``cls`` as a picture (``fmt``: ``svg`` or ``png``), laid out by Graphviz's
+    ``dot`` from ``dot(cls, current)``. In the SVG every state is a group with the id
+    ``state:<full name>`` (compound states too) and every transition an edge with the id
+    ``edge:<source leaf>:<trigger>`` (``any`` for transitions from every state), so a page can
+    highlight them. Raises ``GraphvizMissing`` without ``dot``."""
+    import shutil
+    import subprocess
+
+    if fmt not in PICTURES:
+        raise ValueError(f"picture format must be one of {', '.join(PICTURES)}, not {fmt!r}")
+    exe = shutil.which("dot")
+    if exe is None:
+        raise GraphvizMissing("Graphviz's dot is not installed (Debian/Ubuntu: apt-get install "
+                              "graphviz; macOS: brew install graphviz)")
+    done = subprocess.run([exe, f"-T{fmt}"], input=dot(cls, current).encode(),
+                          capture_output=True, timeout=timeout_s, check=False)
+    if done.returncode != 0:
+        raise RuntimeError(f"dot failed: {done.stderr.decode(errors='replace').strip()}")
+    return done.stdout

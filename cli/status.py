@@ -56,11 +56,14 @@ class RunReporter:
     the live ``status(machine, t)`` line below them (``t``: seconds on the machine's clock since
     the start); with ``frames_dir``, the frames of every step that changed the state (and of
     every step in the states ``also``) written there as PNG, drawn by ``annotate(frame,
-    machine)``. ``on_step`` is the run loop's hook (``armsm.run.run``)."""
+    machine)``. ``on_step`` is the run loop's hook (``armsm.run.run``); it also calls every
+    hook in ``watchers`` (and those added with ``watch``), each ``hook(machine, frame)``, in
+    order: recorders, viewers."""
 
     def __init__(self, machine, status, *, decisions=None, frames_dir: str | None = None,
-                 annotate=None, also: tuple[str, ...] = ()) -> None:
+                 annotate=None, also: tuple[str, ...] = (), watchers=()) -> None:
         self.line = StatusLine()
+        self.watchers = [w for w in watchers if w is not None]
         self.status, self.annotate, self.also = status, annotate, also
         self.start = machine.clock.now()
         self.before = machine.state
@@ -69,23 +72,41 @@ class RunReporter:
         if frames_dir is not None:
             from pathlib import Path
 
+            from hal.atomic import remove_stale_temporaries
+
             self.out = Path(frames_dir)
             self.out.mkdir(parents=True, exist_ok=True)
+            for tmp in self.out.glob(".*.png.*.tmp"):  # what a killed run left half-written
+                remove_stale_temporaries(self.out / tmp.name[1:].split(".png.")[0]
+                                         + ".png")
         machine.on_transition(lambda ev: self.line.say(
             f"{ev.t:8.2f} s  {ev.src} -> {ev.dst}  ({ev.trigger}"
             f"{': ' + ev.reason if ev.reason else ''})"))
         machine.on_decision(lambda ev: (decisions is None or decisions(ev)) and self.line.say(
             f"{ev.t:8.2f} s  decided {ev.trigger}: {ev.reason}"))
 
+    def watch(self, hook) -> None:
+        """Call ``hook(machine, frame)`` after every step too (None: nothing)."""
+        if hook is not None:
+            self.watchers.append(hook)
+
     def on_step(self, machine, frame) -> None:
+        for hook in self.watchers:
+            hook(machine, frame)
         if self.line.live:  # nothing to build for a pipe or a log file
             self.line.show(self.status(machine, machine.clock.now() - self.start))
         if self.out is not None and frame is not None and (
                 machine.state != self.before or machine.state in self.also):
             import cv2
 
+            from hal.atomic import write_bytes_atomic
+
             img = self.annotate(frame, machine)
-            cv2.imwrite(str(self.out / f"{self.saved:05d}.png"), img)
+            ok, png = cv2.imencode(".png", img)
+            if not ok:
+                raise ValueError(f"could not encode frame {self.saved} as PNG")
+            # whole or not at all: a run killed mid-write leaves no truncated PNG
+            write_bytes_atomic(self.out / f"{self.saved:05d}.png", png.tobytes())
             self.saved += 1
         self.before = machine.state
 
@@ -94,3 +115,19 @@ class RunReporter:
         if self.line.live:
             self.line.show(self.status(machine, machine.clock.now() - self.start), force=True)
         self.line.close()
+
+
+def chain(*hooks):
+    """One run-loop hook (``armsm.run.run``'s ``on_step``) that calls each of ``hooks`` in
+    order (None ones left out); None when there is none."""
+    live = [h for h in hooks if h is not None]
+    if not live:
+        return None
+    if len(live) == 1:
+        return live[0]
+
+    def on_step(machine, frame) -> None:
+        for hook in live:
+            hook(machine, frame)
+
+    return on_step

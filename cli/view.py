@@ -1,0 +1,142 @@
+"""``armsm view``: a live web page of a whole bus cell (``--bus``), or the preview of one camera
+for aiming it (``--camera``: tags with their ids; with ``--table``, bricks and arm-frame mm).
+Runs until Ctrl-C (or ``--max-time``). ``--view`` on ``pick``, ``track`` and ``camera`` shows
+that process's own run the same way."""
+
+from __future__ import annotations
+
+import click
+
+from cli.options import Finite
+from cli.viewopt import announce
+
+
+@click.command()
+@click.option("--bus", "bus_uri", default=None, metavar="URI",
+              help="Watch this cell (zenoh://CELL...): the arm's state, events, who is present, "
+                   "why it waits; the page's controls send the semaphore as an operator.")
+@click.option("--camera", "camera_uri", default=None, metavar="URI",
+              help="Preview this camera instead (no arm): tags found, and with --table bricks "
+                   "and their arm-frame mm.")
+@click.option("--table", "table_path", default=None, metavar="FILE",
+              help="With --camera: a table calibration, to locate tags and bricks (mm).")
+@click.option("--config", "config_path", default=None, metavar="FILE",
+              help="With --camera: pick configuration YAML (detector, brick colours).")
+@click.option("--intrinsics", "intrinsics_path", default=None, metavar="FILE",
+              help="With --camera: its camera file (armsm calibrate camera), to show each "
+                   "tag's distance from the camera (needs --tag-size).")
+@click.option("--tag-size", type=Finite(min=1, max=5000), default=None, metavar="MM",
+              help="With --intrinsics: the tags' black-square edge, mm.")
+@click.option("--listen", default="127.0.0.1:8080", show_default=True, metavar="[HOST:]PORT",
+              help="Where the page is served (0.0.0.0:PORT: other machines too; their "
+                   "controls need the token printed).")
+@click.option("--fps", type=Finite(min=0.1, max=240), default=30.0,
+              show_default=True, help="With --camera: frames read per second at most.")
+@click.option("--max-time", type=Finite(min=0, max=1e7), default=0.0, metavar="S",
+              help="End after this many seconds (0: run until Ctrl-C).")
+def view(bus_uri: str | None, camera_uri: str | None, table_path: str | None,
+         config_path: str | None, intrinsics_path: str | None, tag_size: float | None,
+         listen: str, fps: float, max_time: float) -> None:
+    """Serve a live page of a bus cell (--bus) or a camera preview (--camera)."""
+    if (bus_uri is None) == (camera_uri is None):
+        raise click.UsageError("give --bus URI (a cell) or --camera URI (a preview), one of them")
+    if camera_uri is None and (table_path or config_path or intrinsics_path):
+        raise click.UsageError("--table, --config and --intrinsics go with --camera")
+    if (intrinsics_path is None) != (tag_size is None):
+        raise click.UsageError("give --intrinsics and --tag-size together")
+    try:
+        import aiohttp  # noqa: F401 - only to say what is missing
+    except ImportError:
+        raise click.ClickException("armsm view needs aiohttp: pip install 'armsm[view]'") \
+            from None
+    from armsm.view import parse_listen
+
+    try:
+        host, port = parse_listen(listen)
+    except ValueError as exc:
+        raise click.BadParameter(str(exc), param_hint="--listen") from None
+    if bus_uri is not None:
+        _cell(bus_uri, host, port, max_time)
+    else:
+        _preview(camera_uri, table_path, config_path, intrinsics_path, tag_size, host, port,
+                 fps, max_time)
+
+
+def _cell(bus_uri: str, host: str, port: int, max_time: float) -> None:
+    import time
+
+    from armsm.bus import open_bus
+    from armsm.view import View, remote_token
+    from armsm.view.model import ViewModel
+    from armsm.view.server import ViewServer
+    from armsm.view.watch import CellWatcher
+
+    with open_bus(bus_uri, role="operator") as b:
+        model = ViewModel("cell", f"armsm cell {bus_uri}")
+        watcher = CellWatcher(b, model)
+        token = remote_token(host)
+        server = _serve(ViewServer(model, host, port, on_control=watcher.request, token=token))
+        announce(View(server, watcher, token))
+        end = time.monotonic() + max_time if max_time else None
+        try:
+            while end is None or time.monotonic() < end:
+                watcher.pump(timeout=0.05)
+        except KeyboardInterrupt:
+            pass
+        finally:
+            server.close()
+
+
+def _preview(camera_uri: str, table_path: str | None, config_path: str | None,
+             intrinsics_path: str | None, tag_size: float | None, host: str, port: int,
+             fps: float, max_time: float) -> None:
+    import hal
+    from armsm.config import load_pick_config
+    from armsm.pick import PickMachineConfig
+    from armsm.run import is_virtual, run
+    from armsm.view import View, remote_token
+    from armsm.view.model import ViewModel
+    from armsm.view.preview import Preview
+    from armsm.view.server import ViewServer
+    from armsm.view.watch import MachineWatcher
+    from calib.table import load_table
+    from cli.main import exit_for
+
+    config = load_pick_config(config_path) if config_path else PickMachineConfig()
+    table = load_table(table_path) if table_path else None
+    if intrinsics_path is not None:
+        from dataclasses import replace
+
+        from hal.camerainfo import load_camera
+
+        params = load_camera(intrinsics_path).params
+        config = replace(config, vision=replace(config.vision, camera=params,
+                                                tag_size_mm=tag_size))
+    cam = hal.open_camera(camera_uri)
+    try:
+        machine = Preview(config, table, clock=getattr(cam, "clock", None))
+        model = ViewModel("preview", f"armsm preview {camera_uri}")
+        watcher = MachineWatcher(machine, model, controls=("stop",))
+        token = remote_token(host)
+        server = _serve(ViewServer(model, host, port, on_control=watcher.request, token=token))
+        announce(View(server, watcher, token))
+        try:
+            paced = 1.0 if is_virtual(machine.clock) else None  # a simulator: real time
+            result = run(machine, cam, until="stopped", max_time=max_time or None, rate=fps,
+                         fps=fps, speed=paced, stop_when_no_frame=True,
+                         on_step=watcher.on_step)
+        finally:
+            server.close()
+    finally:
+        cam.close()
+    code = exit_for(result, "view") if result.reason not in ("max-time", "no-frame") else 0
+    if code:
+        raise click.exceptions.Exit(code)
+
+
+def _serve(server):
+    try:
+        return server.start()
+    except OSError as exc:
+        raise click.ClickException(f"cannot serve the view at {server.host}:{server.port}: "
+                                   f"{exc}") from None
