@@ -35,6 +35,76 @@ from hal.errors import HalError, NotRespondingError
 SEP = "_"  # transitions' default nested-state separator; state names never contain it
 
 
+_PLAIN_TRANSITION_KEYS = frozenset({"trigger", "source", "dest", "conditions", "unless"})
+_PLAIN_STATE_KEYS = frozenset({"name", "children", "initial"})
+
+
+def _build_routes(cls: type) -> dict[tuple[str, str], list[tuple[str, tuple, tuple]]] | None:
+    """``MachineBase.routes`` for ``cls`` (None where the tables are not plain data)."""
+    parents: dict[str, str] = {}  # state -> its parent's full name
+    initial: dict[str, str] = {}  # parent -> its initial child's full name
+    children: dict[str, list[str]] = {}  # parent -> its children's full names
+
+    def walk(items: list, prefix: str) -> bool:
+        for s in items:
+            if isinstance(s, dict):
+                if set(s) - _PLAIN_STATE_KEYS or not isinstance(s["name"], str):
+                    return False
+                name = prefix + s["name"]
+                kids = s.get("children") or []
+                if kids:
+                    children[name] = [prefix + s["name"] + SEP + (k if isinstance(k, str)
+                                                                   else k["name"]) for k in kids]
+                    first = s.get("initial")
+                    if not isinstance(first, str):
+                        return False
+                    initial[name] = name + SEP + first
+                    for k in children[name]:
+                        parents[k] = name
+                    if not walk(kids, name + SEP):
+                        return False
+            elif not isinstance(s, str):
+                return False
+        return True
+
+    if not walk(cls.STATES, ""):
+        return None
+    names = cls.state_names()
+    if any(hasattr(cls, f"on_{w}_{n}") for n in names for w in ("enter", "exit")):
+        return None  # transitions would call those on a transition
+    declared: list[tuple[str, str, str, tuple, tuple]] = []  # trigger, source, dest, if, unless
+    for t in list(cls.TRANSITIONS) + list(cls.COMMON_TRANSITIONS):
+        if isinstance(t, dict):
+            if set(t) - _PLAIN_TRANSITION_KEYS:
+                return None
+            trigger, source, dest = t["trigger"], t["source"], t.get("dest")
+            conds, unless = t.get("conditions", ()), t.get("unless", ())
+        elif isinstance(t, (list, tuple)) and len(t) == 3:
+            (trigger, source, dest), conds, unless = t, (), ()
+        else:
+            return None
+        conds = (conds,) if isinstance(conds, str) else tuple(conds)
+        unless = (unless,) if isinstance(unless, str) else tuple(unless)
+        if not isinstance(dest, str) or not all(isinstance(c, str) for c in conds + unless):
+            return None
+        sources = names if source == "*" else ([source] if isinstance(source, str)
+                                               else list(source))
+        for src in sources:
+            declared.append((trigger, src, dest, conds, unless))
+    routes: dict[tuple[str, str], list[tuple[str, tuple, tuple]]] = {}
+    for state in names:
+        chain = [state]
+        while chain[-1] in parents:
+            chain.append(parents[chain[-1]])
+        for src in chain:  # the state's own transitions first, then its parents'
+            for trigger, s, dest, conds, unless in declared:
+                if s == src:
+                    while dest in initial:
+                        dest = initial[dest]
+                    routes.setdefault((state, trigger), []).append((dest, conds, unless))
+    return routes
+
+
 def jsonable(value: Any) -> Any:
     """``value`` made JSON-serialisable: objects with ``as_dict()`` by their dict, dict keys as
     strings, tuples as lists, numpy scalars/arrays by ``tolist()``, non-finite floats as None;
@@ -111,6 +181,8 @@ class MachineBase:
 
     STATES: ClassVar[list] = []
     TRANSITIONS: ClassVar[list] = []
+    #: the machine's short name (``armsm graph``, the view, the bus state)
+    NAME: ClassVar[str] = ""
     INITIAL: ClassVar[str] = "idle"
     #: the state the ``recover`` trigger leads to from ``fault`` (see ``enter_fault``)
     RECOVERY_STATE: ClassVar[str] = ""
@@ -197,13 +269,41 @@ class MachineBase:
     def _is_stopped(self) -> bool:
         return self.state == "stopped"
 
+    @classmethod
+    def routes(cls) -> dict[tuple[str, str], list[tuple[str, tuple, tuple]]] | None:
+        """The machine's transitions as a table, built once per class from ``STATES`` and the
+        transition tables: ``(state, trigger)`` (full nested state names) -> the candidate
+        transitions in the order transitions' HierarchicalMachine tries them (the state's own
+        first, then its parents', each in declaration order), as ``(dest, conditions,
+        unless)`` with ``dest`` the full name of the state finally entered (a parent's initial
+        child followed) and the conditions as names of model methods. ``None`` when a table
+        uses anything else transitions offers (callbacks, state features, internal
+        transitions): then ``fire`` goes through transitions' own trigger.
+
+        ``fire`` uses it instead of transitions' trigger (about 0.2 ms a transition here; the
+        table: a few µs); tests/test_machine_routes.py checks it against transitions' own
+        answer for every state and trigger of every machine."""
+        if "_routes_table" not in cls.__dict__:
+            cls._routes_table = _build_routes(cls)
+        return cls._routes_table
+
     def fire(self, trigger: str, reason: str = "", **data: Any) -> bool:
         """Fire ``trigger``; log and notify if the state changed. Returns whether it did."""
         src = self.state
-        if trigger not in self.machine.get_triggers(src):
-            return False
-        if not self.trigger(trigger):
-            return False
+        table = self.routes()
+        if table is None:
+            if trigger not in self.machine.get_triggers(src):
+                return False
+            if not self.trigger(trigger):
+                return False
+        else:
+            for dest, conditions, unless in table.get((src, trigger), ()):
+                if all(getattr(self, c)() for c in conditions) and \
+                        not any(getattr(self, c)() for c in unless):
+                    self.machine.set_state(dest)  # no callbacks to run: see ``routes``
+                    break
+            else:
+                return False
         if self.state == src and trigger in ("stop", "fault"):
             return False  # already there: nothing to log (other self-transitions re-enter)
         self.entered_at = self.now

@@ -1,6 +1,6 @@
 """State-machine figures: per-frame overhead, and pick-and-place on random simulated tables.
 
-    python benchmarks/bench_machines.py [--scenes 100]
+    python benchmarks/bench_machines.py [--scenes 100] [--runs 5]
 
 (1) Machine overhead per frame: ``PickAndPlace.step`` while executing (no vision in that
 state; the fake arm answers in memory), beside the cost of a perceiving step (tag + brick vision
@@ -9,7 +9,9 @@ white and one black brick at random places and yaws, not touching each other or 
 share of bricks that end within 3 mm of their drop tag's centre, and the cycle time per brick
 (virtual seconds from the first motion to the last release, divided by the bricks placed)
 compared with a fixed-sleep sequence like the seed's, whose sleeps must cover the slowest motion
-of each kind seen in all the scenes.
+of each kind seen in all the scenes. (2) The executing frames that fire a transition (a motion
+done, the next one started) against the quiet ones, median and p99, beside the way they ran
+before (transitions' trigger, the path of each planned move checked again as it starts).
 Prints measured figures only.
 """
 
@@ -88,9 +90,43 @@ def run(world, timer: dict | None = None):
     return errors, cycle, durations, len(m.placed)
 
 
+def transition_frames(seed: int, old_paths: bool = False) -> tuple[list[float], list[float]]:
+    """One pick-and-place cycle on ``random_world(seed)``, timing each ``step`` while executing:
+    (the frames that fire a transition, the quiet ones), seconds. ``old_paths``: the way these
+    frames ran before (transitions' own trigger for every transition, and the arm checking
+    each move's path again when it starts, though the plan checked it)."""
+    world = random_world(seed)
+    table = calibrate_world(world)
+    m = PickAndPlace(world.arm, table, clock=world.clock)
+    if old_paths:
+        m.routes = lambda: None  # fire through transitions' trigger
+        world.arm.checked_moves.covers = lambda *a: False  # move_to checks every path again
+    m.semaphore("green")
+    fired, quiet = [], []
+    while m.steps < 20000 and not m.cycles:
+        frame = world.camera.read()
+        if m.state == "perceiving":
+            _ = frame.image
+        src, n = m.state, len(m.log.events)
+        t0 = time.perf_counter()
+        m.step(frame)
+        dt = time.perf_counter() - t0
+        if src.startswith("executing"):
+            moved = any(e.kind == "transition" for e in m.log.events[n:])
+            (fired if moved else quiet).append(dt)
+    return fired, quiet
+
+
+def p99(values: list[float]) -> float:
+    v = sorted(values)
+    return v[min(len(v) - 1, math.ceil(0.99 * len(v)) - 1)]
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenes", type=int, default=100)
+    ap.add_argument("--runs", type=int, default=5,
+                    help="interleaved runs of the transition-frame figure (2)")
     args = ap.parse_args()
 
     timer: dict[str, list[float]] = {}
@@ -100,6 +136,23 @@ def main() -> None:
         if state in timer:
             print(f"  {state:11s} {statistics.median(timer[state]) * 1e3:8.3f} ms "
                   f"({len(timer[state])} frames)")
+
+    runs: dict[str, list[tuple[float, float, float]]] = {"now": [], "before": []}
+    for r in range(args.runs):
+        for how in ("now", "before") if r % 2 == 0 else ("before", "now"):
+            fired, quiet = [], []
+            for seed in range(5):  # 5 tables: ~125 transition frames
+                f, q = transition_frames(seed, old_paths=how == "before")
+                fired += f
+                quiet += q
+            runs[how].append((statistics.median(fired), p99(fired), statistics.median(quiet)))
+    print(f"(2) executing frames that fire a transition ({len(fired)} per run, 5 tables), "
+          f"range over {args.runs} interleaved runs:")
+    for how, label in (("now", "now"), ("before", "transitions' trigger + path re-check")):
+        med, top, q = (sorted(x[i] for x in runs[how]) for i in range(3))
+        print(f"  {label:38s} median {med[0] * 1e3:.3f}-{med[-1] * 1e3:.3f} ms, "
+              f"p99 {top[0] * 1e3:.3f}-{top[-1] * 1e3:.3f} ms "
+              f"(quiet frames: median {q[0] * 1e3:.3f}-{q[-1] * 1e3:.3f} ms)")
 
     all_errors, cycles, placed = [], [], 0
     worst = {"move": 0.0, "grip": 0.0, "release": 0.0}

@@ -127,15 +127,28 @@ class SimArm(FakeArm):
         joints (interpolated during a motion), plus the repeatability error, which grows from the
         previous motion's to this motion's as it runs. Nothing is recorded in ``commands``:
         this is the simulator's truth, not an arm query."""
+        return self.tool_pose_of(self.tool_state())
+
+    def tool_state(self) -> tuple:
+        """What ``tool_pose`` needs, taken now and kept as plain values (a few µs: no
+        kinematics), for ``tool_pose_of`` to turn into the pose later: the camera takes it on
+        every frame, and the pose is worked out only for the frames that are looked at."""
         self._advance()
-        joints, err = self._joints, self._error_of(self._done_index)
         if self._queue and self._queue[0].start is not None and not self._alarms:
             job = self._queue[0]
-            joints = self._interp(job, self.clock.now())
-            f = 1.0 if job.duration <= 0 else min(1.0, max(
-                0.0, (self.clock.now() - job.start) / job.duration))
-            e0, e1 = self._error_of(job.motion.index - 1), self._error_of(job.motion.index)
-            err = tuple(a + (b - a) * f for a, b in zip(e0, e1))
+            now = self.clock.now()
+            f = 1.0 if job.duration <= 0 else min(1.0, max(0.0, (now - job.start) / job.duration))
+            moving = job.duration > 0  # ``_interp``: a motion of no duration stays at its start
+            return (job.start_joints, job.end_joints if moving else None, f,
+                    self._error_of(job.motion.index - 1), self._error_of(job.motion.index))
+        err = self._error_of(self._done_index)
+        return self._joints, None, 0.0, err, err
+
+    def tool_pose_of(self, state: tuple) -> tuple[float, float, float, float]:
+        """The tool pose (x, y, z mm, r deg) of a ``tool_state``."""
+        j0, j1, f, e0, e1 = state
+        joints = j0 if j1 is None else tuple(a + (b - a) * f for a, b in zip(j0, j1))
+        err = e0 if e0 is e1 else tuple(a + (b - a) * f for a, b in zip(e0, e1))
         x, y, z, r = self.kin.forward(joints)
         return x + err[0], y + err[1], z + err[2], r
 
@@ -163,9 +176,7 @@ class SimArm(FakeArm):
     def _carried(self, x: float, y: float, r: float) -> tuple[float, float, float]:
         """Where the held brick is for a tool at (x, y) with rotation r (mm, deg): the grip
         offset, kept in the tool's frame, turns with the tool."""
-        ux, uy, dyaw = self._hold
-        c, s = math.cos(math.radians(r)), math.sin(math.radians(r))
-        return x + c * ux - s * uy, y + s * ux + c * uy, r + dyaw
+        return _carry(self._hold, x, y, r)
 
     def held_pose(self) -> tuple[float, float, float] | None:
         """(x, y, yaw) of the held brick now (where the physical tool carries it), or None."""
@@ -173,6 +184,15 @@ class SimArm(FakeArm):
             return None
         x, y, _, r = self.tool_pose()
         return self._carried(x, y, r)
+
+
+def _carry(hold: tuple[float, float, float], x: float, y: float, r: float
+           ) -> tuple[float, float, float]:
+    """``SimArm._carried`` for a grip offset ``hold`` (brick - tool: x, y mm in the tool's
+    frame, yaw deg)."""
+    ux, uy, dyaw = hold
+    c, s = math.cos(math.radians(r)), math.sin(math.radians(r))
+    return x + c * ux - s * uy, y + s * ux + c * uy, r + dyaw
 
 
 class SimWorld:
@@ -230,18 +250,34 @@ class SimWorld:
     def scene_now(self):
         """The scene as the camera sees it now: the held brick under the gripper (drawn standing
         on the table there: the renderer has no bricks in the air) and the end-effector tag."""
-        held = self.arm.held_pose()
-        card = self.effector_tag_now()
+        return self.scene_of(self.snapshot())
+
+    def snapshot(self) -> tuple:
+        """What the camera sees now, as plain values taken in a few µs (the scene, the held
+        brick's index and grip, the effector tag, the arm's ``tool_state``); ``scene_of`` makes
+        the scene from it when a frame is looked at."""
+        arm, card = self.arm, self.effector_tag
+        if arm.held is None and card is None:
+            return self.scene, None, None, None, None
+        return self.scene, arm.held, arm._hold, card, arm.tool_state()
+
+    def scene_of(self, snapshot: tuple):
+        """The scene of a ``snapshot`` (see ``scene_now``)."""
+        scene, held, hold, card, state = snapshot
         if held is None and card is None:
-            return self.scene
-        scene = self.scene
+            return scene
+        tool = self.arm.tool_pose_of(state)
         if held is not None:
             bricks = list(scene.bricks)
-            x, y, yaw = held
-            bricks[self.arm.held] = replace(bricks[self.arm.held], x_mm=x, y_mm=y, yaw_deg=yaw)
+            x, y, yaw = _carry(hold, tool[0], tool[1], tool[3])
+            bricks[held] = replace(bricks[held], x_mm=x, y_mm=y, yaw_deg=yaw)
             scene = replace(scene, bricks=bricks)
         if card is not None:
-            scene = replace(scene, tags=[*scene.tags, card])
+            from vision.render import Tag
+
+            x, y, z, yaw = card.pose_at(*tool)
+            scene = replace(scene, tags=[*scene.tags, Tag(card.id, x, y, yaw, card.size_mm,
+                                                           z_mm=z)])
         return scene
 
 
@@ -249,10 +285,17 @@ class WorldFrame:
     """A ``CameraFrame`` look-alike whose image and truth are made only when first used (the
     machines look at frames only while they perceive)."""
 
-    def __init__(self, world: SimWorld, scene, timestamp: float, index: int) -> None:
-        self._world, self._scene = world, scene
+    def __init__(self, world: SimWorld, snapshot: tuple, timestamp: float, index: int) -> None:
+        self._world, self._snapshot, self._made = world, snapshot, None
         self.timestamp, self.index, self.depth = timestamp, index, None
         self._image = self._truth = None
+
+    @property
+    def scene(self):
+        """The scene this frame shows (``SimWorld.scene_of`` its snapshot), made on first use."""
+        if self._made is None:
+            self._made = self._world.scene_of(self._snapshot)
+        return self._made
 
     @property
     def truth(self) -> dict:
@@ -260,7 +303,7 @@ class WorldFrame:
         if self._truth is None:
             from vision.render import truth_for
 
-            self._truth = truth_for(self._scene, self._world.camera_model)
+            self._truth = truth_for(self.scene, self._world.camera_model)
         return self._truth
 
     @property
@@ -269,7 +312,7 @@ class WorldFrame:
             from vision.render import render
 
             w = self._world
-            self._image = render(self._scene, w.camera_model, w.effects,
+            self._image = render(self.scene, w.camera_model, w.effects,
                                  supersample=w.supersample, rng=w.rng)[0]
         return self._image
 
@@ -289,7 +332,7 @@ class WorldCamera(Camera):
     def read(self) -> WorldFrame:
         w = self.world
         w.clock.advance(1.0 / w.fps)
-        frame = WorldFrame(w, w.scene_now(), w.clock.now(), self.index)
+        frame = WorldFrame(w, w.snapshot(), w.clock.now(), self.index)
         self.index += 1
         return frame
 
@@ -305,16 +348,73 @@ def world_from_file(path: str | Path, **overrides) -> SimWorld:
     from vision.render import camera_from_dict, effects_from_dict, scene_from_dict
 
     doc = load_scene_file(path)
-    opts = {"fps": float(doc.get("fps", 30.0)), "seed": int(doc.get("seed", 0)),
-            "arm_repeatability_mm": float(doc.get("arm_repeatability_mm", 0.0))}
-    if doc.get("effector_tag") is not None:
-        try:
+    name = f"scene file {str(path)!r}"
+    try:
+        opts = {"fps": _scene_number(doc, "fps", 30.0, 1e-3, 1e3),
+                "seed": int(_scene_number(doc, "seed", 0, 0, 2**32 - 1, integer=True)),
+                "arm_repeatability_mm": _scene_number(doc, "arm_repeatability_mm", 0.0, 0.0)}
+        if doc.get("effector_tag") is not None:
             opts["effector_tag"] = effector_tag_from_dict(doc["effector_tag"])
-        except (TypeError, ValueError) as exc:
-            raise UriError(f"scene file {str(path)!r}: {exc}") from None
+        if not isinstance(doc.get("camera"), dict):
+            raise ValueError("no 'camera' section (fx, fy, cx, cy, width, height, pose)")
+        for key in ("tags", "bricks"):
+            if not isinstance(doc.get(key) or [], list) or not all(
+                    isinstance(t, dict) for t in doc.get(key) or []):
+                raise ValueError(f"'{key}' must be a list of mappings")
+        if doc.get("frames") is not None:
+            _scene_number(doc, "frames", 0, 0, 10 ** 9, integer=True)
+        scene = scene_from_dict(doc)
+        _finite_fields(scene, "scene")
+        for what, items in (("tags", scene.tags), ("bricks", scene.bricks)):
+            for i, item in enumerate(items):
+                _finite_fields(item, f"{what}[{i}]")
+                if getattr(item, "size_mm", 1) is not None and not getattr(item, "size_mm",
+                                                                            1) > 0:
+                    raise ValueError(f"{what}[{i}].size_mm must be > 0")
+        camera = camera_from_dict(doc["camera"])
+        _finite_fields(camera, "camera")
+        if not (camera.width > 0 and camera.height > 0 and camera.fx > 0 and camera.fy > 0):
+            raise ValueError("camera: width, height, fx and fy must be > 0")
+        effects = effects_from_dict(doc.get("effects"))
+        _finite_fields(effects, "effects")
+    except (KeyError, TypeError, ValueError, AttributeError, IndexError, OverflowError) as exc:
+        what = f"missing {exc}" if isinstance(exc, KeyError) else str(exc)
+        raise UriError(f"{name}: {what}") from None
     opts.update(overrides)
-    return SimWorld(scene_from_dict(doc), camera_from_dict(doc["camera"]),
-                    effects_from_dict(doc.get("effects")), **opts)
+    return SimWorld(scene, camera, effects, **opts)
+
+
+def _scene_number(doc: dict, key: str, default: float, lo: float, hi: float = math.inf, *,
+                  integer: bool = False) -> float:
+    """The scene file's number ``key`` (default ``default``), finite and in [lo, hi]."""
+    v = doc.get(key, default)
+    if isinstance(v, bool) or not isinstance(v, int if integer else (int, float)) \
+            or not lo <= v <= hi or not math.isfinite(v):
+        raise ValueError(f"{key} must be {'an integer' if integer else 'a number'} in "
+                         f"[{lo:g}, {hi:g}], not {v!r}")
+    return float(v)
+
+
+def _finite_fields(item: object, what: str) -> None:
+    """``ValueError`` naming the field when a number of a scene item is not a finite number."""
+    import dataclasses
+
+    import numpy as np
+
+    for f in dataclasses.fields(item):
+        v = getattr(item, f.name)
+        numeric = str(f.type).startswith(("int", "float", "tuple[float", "tuple[int"))
+        none_ok = "None" in str(f.type)
+        for x in v if isinstance(v, tuple) else (v,):
+            if numeric and (isinstance(x, bool) or not isinstance(
+                    x, (int, float, np.integer, np.floating)) and not (x is None and none_ok)):
+                raise ValueError(f"{what}.{f.name} must be a number, not {x!r}")
+            bad = (isinstance(x, np.ndarray) and x.dtype.kind == "f"
+                   and not np.all(np.isfinite(x))) or (
+                isinstance(x, (int, float, np.floating)) and not isinstance(x, bool)
+                and not abs(x) < 1e15)
+            if bad:
+                raise ValueError(f"{what}.{f.name} must be finite")
 
 
 def open_world(target: str) -> SimWorld:
