@@ -74,6 +74,7 @@ class ArmCalibration(MachineBase):
     """The machine of the module docstring. ``samples``: one ``calib.armcal.PoseSample`` per
     visited pose; ``skipped``: (pose name, reason) of poses not visited."""
 
+    NAME: ClassVar[str] = "armcal"
     INITIAL: ClassVar[str] = "idle"
     RECOVERY_STATE: ClassVar[str] = "stopped"
     STATES: ClassVar[list] = ["idle", "moving", "settling", "capturing", "returning", "done",

@@ -56,8 +56,10 @@ def read_config_file(path: str | Path) -> dict:
         doc = yaml.safe_load(Path(path).read_text())
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read ({exc.strerror or exc})") from None
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{path}: not valid YAML ({exc})") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not a text (YAML) file") from None
+    except (yaml.YAMLError, RecursionError) as exc:
+        raise ConfigError(f"{path}: not valid YAML ({' '.join(str(exc).split())})") from None
     if doc is None:
         return {}
     if not isinstance(doc, dict):
@@ -84,6 +86,78 @@ def _fields(cls: type, doc: dict, where: str, exclude: frozenset[str] = frozense
     return dict(doc)
 
 
+def _is_number(v: object) -> bool:
+    """A finite number (not a boolean, not an integer too large for a float)."""
+    import math
+
+    if not isinstance(v, (int, float)) or isinstance(v, bool):
+        return False
+    try:
+        return math.isfinite(float(v))
+    except OverflowError:
+        return False
+
+
+def _check_value(v: object, kind: str, name: str, where: str) -> None:
+    """``ConfigError`` unless ``v`` fits the dataclass field type ``kind`` (its annotation):
+    numbers finite (counts ``*_frames`` >= 1, other integers and times ``*_s`` >= 0), booleans,
+    strings, lists of numbers of the field's length, mappings of numbers."""
+    kind = kind.replace(" ", "")
+    optional = kind.endswith("|None")
+    kind = kind.removesuffix("|None")
+    if v is None and optional:
+        return
+    bad = None
+    if kind == "bool":
+        bad = None if isinstance(v, bool) else "true or false"
+    elif kind == "int":
+        low = 1 if name.endswith(("_frames", "_seen")) else 0
+        if isinstance(v, bool) or not isinstance(v, int) or not low <= v <= 1_000_000:
+            bad = f"an integer from {low} to 1000000"
+    elif kind == "float":
+        if not _is_number(v) or (name.endswith("_s") and v < 0):
+            bad = "a finite number" + (" >= 0" if name.endswith("_s") else "")
+    elif kind == "str":
+        bad = None if isinstance(v, str) else "a string"
+    elif kind.startswith("tuple["):
+        parts = kind[6:-1].split(",")
+        n = None if parts[-1] == "..." else len(parts)
+        if not isinstance(v, (list, tuple)) or (n is not None and len(v) != n) \
+                or not all(_is_number(x) for x in v):
+            bad = f"a list of {n or 'some'} finite numbers"
+    elif kind.startswith("dict[str,"):
+        ints = kind.endswith("int]")
+        if not isinstance(v, dict) or not all(
+                _is_number(x) and x >= 0 and (isinstance(x, int) or not ints)
+                for x in v.values()):
+            bad = f"a mapping of names to {'integers' if ints else 'finite numbers'} >= 0"
+    elif kind == "dict":
+        bad = None if isinstance(v, dict) else "a mapping"
+    if bad is None and kind == "float" and name in _POSITIVE and not v > 0:
+        bad = "a finite number > 0"
+    if bad is None and kind == "float" and name in _NON_NEGATIVE and not v >= 0:
+        bad = "a finite number >= 0"
+    if bad is None and name.endswith("_mode"):
+        from hal.arm import MOVE_MODES
+
+        if v not in MOVE_MODES:
+            bad = f"one of {', '.join(MOVE_MODES)}"
+    if bad:
+        raise ConfigError(f"{where}: {name} must be {bad}, not {v!r}")
+
+
+#: pick-and-place lengths (mm) that must be > 0, and >= 0
+_POSITIVE = frozenset({"cluster_mm", "brick_height_mm", "approach_mm"})
+_NON_NEGATIVE = frozenset({"grip_depth_mm", "release_clearance_mm", "size_tolerance_mm"})
+
+
+def _check_values(cls: type, doc: dict, where: str, skip: frozenset[str] = frozenset()) -> None:
+    """Every value of ``doc`` checked against its field of the dataclass ``cls``."""
+    for f in dataclasses.fields(cls):
+        if f.name in doc and f.name not in skip:
+            _check_value(doc[f.name], str(f.type), f.name, where)
+
+
 def pick_config_from_dict(doc: dict, where: str = "config") -> PickMachineConfig:
     """Validate a pick-and-place configuration document; ``ConfigError`` says what is wrong."""
     from armsm.pick import PickMachineConfig
@@ -94,14 +168,21 @@ def pick_config_from_dict(doc: dict, where: str = "config") -> PickMachineConfig
     kw = _fields(PickMachineConfig, _version(doc, where), where)
     if "vision" in kw:
         raise ConfigError(f"{where}: 'vision' settings are not configurable from a file yet")
+    _check_values(PickMachineConfig, kw, where, frozenset({"pick", "bricks", "vision"}))
+    if not isinstance(kw.get("pick") or {}, dict):
+        raise ConfigError(f"{where}: pick must be a mapping of PickConfig fields")
+    if not isinstance(kw.get("bricks", {}), dict):
+        raise ConfigError(f"{where}: bricks must be a mapping (vision.bricks config)")
     try:
         if "pick" in kw:
             pick = _fields(PickConfig, kw["pick"] or {}, f"{where} (pick)")
+            _check_values(PickConfig, pick, f"{where} (pick)", frozenset({"brick_size_mm"}))
             if "drop_tags" in pick:
                 pick["drop_tags"] = {str(k): int(v) for k, v in pick["drop_tags"].items()}
             if pick.get("brick_size_mm") is not None:
                 size = pick["brick_size_mm"]
-                if not isinstance(size, list) or len(size) != 2:
+                if not isinstance(size, list) or len(size) != 2 \
+                        or not all(_is_number(v) and v > 0 for v in size):
                     raise ValueError(f"pick.brick_size_mm must be [length, width] mm or null, "
                                      f"got {size!r}")
                 pick["brick_size_mm"] = (float(size[0]), float(size[1]))
@@ -136,6 +217,7 @@ def track_config_from_dict(doc: dict, where: str = "config",
     if not isinstance(doc, dict):
         raise ConfigError(f"{where}: not a YAML mapping")
     doc = _fields(TrackConfig, _version(doc, where), where, TRACK_FILE_EXCLUDED)
+    _check_values(TrackConfig, doc, where)
     kw = {k: tuple(v) if isinstance(v, list) else v for k, v in doc.items()}
     try:
         return sim_config(**kw) if simulator else TrackConfig.from_preset(**kw)

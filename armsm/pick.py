@@ -84,6 +84,7 @@ class PickAndPlace(MachineBase):
             m.step(frame)
     """
 
+    NAME: ClassVar[str] = "pick"
     INITIAL: ClassVar[str] = "waiting"
     RECOVERY_STATE: ClassVar[str] = "homing"
     STATES: ClassVar[list] = [
@@ -121,6 +122,9 @@ class PickAndPlace(MachineBase):
             self._table_z(table.table_z_mm)
             self.perception = self.config.perception(table)
         self.plan: Plan | None = None
+        #: the last observation perceived (arm-frame tags and bricks with their pixels), or None
+        self.observation: Observation | None = None
+        self.light: str | None = None  #: the last semaphore colour given, None before any
         self.index = 0
         self.pause_requested = False
         self.placed: list[int] = []
@@ -135,6 +139,7 @@ class PickAndPlace(MachineBase):
         (and before starting: goes back to waiting)."""
         if color not in ("green", "red"):
             raise ValueError(f"semaphore colour must be 'green' or 'red', not {color!r}")
+        self.light = color
         self.now = self.clock.now()
         if color == "green":
             self.pause_requested = False
@@ -192,6 +197,7 @@ class PickAndPlace(MachineBase):
             return
         else:
             obs = self.perception.observe(f)
+        self.observation = obs
         for t in obs.tags:
             self._tags.setdefault(t.id, []).append(t)
         self._bricks += obs.bricks

@@ -38,7 +38,8 @@ def calibrate_world(world: Any, frame: Any = None) -> TableCalibration:
     layout = Layout({t.id: LayoutTag(t.id, t.x_mm, t.y_mm, t.yaw_deg, t.size_mm)
                      for t in scene.tags}, table_z_mm=scene.table_z_mm)
     dets = TagDetector(DetectorConfig(quad_decimate=1.0)).detect(frame.image)
-    camera = CameraModel(cm.K, np.asarray(cm.dist, float), cm.width, cm.height)
+    camera = CameraModel(cm.K, np.asarray(cm.dist, float), cm.width, cm.height,
+                         distortion_model=cm.distortion_model)
     return calibrate_table(dets, layout, frame.size, camera=camera)
 
 

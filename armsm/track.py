@@ -78,6 +78,7 @@ class TrackAndGrasp(MachineBase):
             m.step(frame)
     """
 
+    NAME: ClassVar[str] = "track"
     INITIAL: ClassVar[str] = "idle"
     RECOVERY_STATE: ClassVar[str] = "returning"
     STATES: ClassVar[list] = [
@@ -129,7 +130,7 @@ class TrackAndGrasp(MachineBase):
         #: the collaborators: the wrist camera's geometry, the joint read-backs, the visual
         #: servo and the tag's arm-frame stillness
         self.wrist_camera = WristCamera(self.kin, cfg.hand_eye_rx_deg, cfg.hand_eye_t_mm,
-                                        cfg.camera)
+                                        cfg.camera, hand_eye=cfg.hand_eye())
         self.joint_history = JointHistory(cfg.joint_history_s)
         self.visual_servo = VisualServo(cfg, self.wrist_camera)
         self.stillness = StillnessTracker(cfg)

@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
-import json
 import time
 
 import click
+
+from cli.options import Finite, to_json
 
 DEFAULT_BUS = "zenoh://cell"
 
@@ -21,7 +22,7 @@ def bus() -> None:
               help="Bus URI (inproc://CELL, zenoh://CELL, zenoh://CELL?connect=tcp/HOST:7447).")
 @click.option("--count", type=click.IntRange(min=0), default=0, metavar="N",
               help="Stop after N messages (0: never).")
-@click.option("--timeout", type=click.FloatRange(min=0), default=0.0, metavar="S",
+@click.option("--timeout", type=Finite(min=0), default=0.0, metavar="S",
               help="Stop after S seconds (0: never).")
 @click.option("--presence/--no-presence", default=True, show_default=True,
               help="Also print peers appearing and leaving.")
@@ -64,14 +65,14 @@ def _print(item, recalled: bool = False) -> None:
             doc["recalled"] = True
     else:
         doc = {"presence": item.role, "sender": item.sender, "alive": item.alive}
-    click.echo(json.dumps(doc))
+    click.echo(to_json(doc))
 
 
 @bus.command()
 @click.argument("color", type=click.Choice(["green", "red"]))
 @click.option("--bus", "uri", default=DEFAULT_BUS, show_default=True, metavar="URI")
 @click.option("--reason", default="operator", show_default=True)
-@click.option("--wait", type=click.FloatRange(min=0), default=3.0, show_default=True,
+@click.option("--wait", type=Finite(min=0), default=3.0, show_default=True,
               metavar="S", help="How long to wait for an arm to be present, and for it to "
                                 "acknowledge the colour.")
 @click.option("--no-wait", is_flag=True,
@@ -119,7 +120,7 @@ def semaphore(color: str, uri: str, reason: str, wait: float, no_wait: bool) -> 
 @click.option("--listen", "endpoints", multiple=True, default=("tcp/0.0.0.0:7447",),
               show_default=True, metavar="ENDPOINT",
               help="Where the router listens (repeat for several).")
-@click.option("--seconds", type=click.FloatRange(min=0), default=0.0,
+@click.option("--seconds", type=Finite(min=0), default=0.0,
               help="Stop after this long (0: at Ctrl-C).")
 def router(endpoints: tuple[str, ...], seconds: float) -> None:
     """Run a zenoh router for cells that span several machines: every process there opens
@@ -144,7 +145,7 @@ def router(endpoints: tuple[str, ...], seconds: float) -> None:
               type=click.Path(file_okay=False), help="Where to write the credentials.")
 @click.option("--roles", default="arm,camera,carrier,operator", show_default=True,
               metavar="R,R...", help="A certificate and key for each of these roles.")
-@click.option("--days", type=click.IntRange(min=1), default=3650, show_default=True,
+@click.option("--days", type=click.IntRange(1, 36500), default=3650, show_default=True,
               help="How long the certificates are valid.")
 @click.option("--force", is_flag=True, help="Replace credentials that are there already.")
 def keys(cell: str, folder: str, roles: str, days: int, force: bool) -> None:

@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-import json
-
 import click
 
 from cli.bus import DEFAULT_BUS
+from cli.options import POSITIVE, Finite, to_json
 
 
 @click.command()
@@ -17,9 +16,9 @@ from cli.bus import DEFAULT_BUS
 @click.option("--no-deliver", is_flag=True,
               help="Send no deliver command (a real car: its bricks are there when it arrives); "
                    "turn green on arrival.")
-@click.option("--wait-arm", type=float, default=30.0, show_default=True, metavar="S",
+@click.option("--wait-arm", type=Finite(min=0), default=30.0, show_default=True, metavar="S",
               help="Give up when no arm is present after this long.")
-@click.option("--max-time", type=float, default=900.0, show_default=True, metavar="S",
+@click.option("--max-time", type=POSITIVE, default=900.0, show_default=True, metavar="S",
               help="Give up after this long (wall seconds).")
 def carrier(uri: str, scene_path: str | None, no_deliver: bool, wait_arm: float,
             max_time: float) -> None:
@@ -35,6 +34,6 @@ def carrier(uri: str, scene_path: str | None, no_deliver: bool, wait_arm: float,
         c = Carrier(b, cargo, wait_arm_s=wait_arm, job_s=max_time,
                     on_phase=lambda p, r: click.echo(f"carrier: {p} ({r})", err=True))
         phase = c.run(max_time)
-        click.echo(json.dumps(describe(c)))
+        click.echo(to_json(describe(c)))
     if phase != "gone":
         raise click.exceptions.Exit(1)

@@ -11,11 +11,12 @@ simulated seconds per wall second)."""
 
 from __future__ import annotations
 
-import json
-
 import click
 
+from cli.options import POSITIVE, Finite, LazyOutput, check_outputs, to_json, uri_paths
+from cli.recording import open_recorder, read_text, record_options
 from cli.status import RunReporter
+from cli.viewopt import start_view, view_option
 
 
 def _annotate(frame, machine):
@@ -47,7 +48,7 @@ def _annotate(frame, machine):
               help="Write the event log as JSON lines.")
 @click.option("--save-frames", "frames_dir", default=None, type=click.Path(file_okay=False),
               help="Save annotated frames (perception and every transition) here.")
-@click.option("--max-time", type=float, default=600.0, show_default=True, metavar="S",
+@click.option("--max-time", type=POSITIVE, default=600.0, show_default=True, metavar="S",
               help="Give up after this long (clock time: virtual on the simulator).")
 @click.option("--bus", "bus_uri", default=None, metavar="URI",
               help="Take the semaphore from this bus and publish state and events "
@@ -56,22 +57,25 @@ def _annotate(frame, machine):
               help="With --bus: pause (after the current motion) while no peer of this role "
                    "(carrier, camera...) is present. The sender of a green is required too, "
                    "unless it is an operator.")
-@click.option("--speed", type=click.FloatRange(min=0.01), default=1.0, show_default=True,
-              help="With --bus on the simulator: simulated seconds per wall second.")
+@click.option("--speed", type=Finite(min=0.01, max=1e6), default=1.0, show_default=True,
+              help="With --bus or --view on the simulator: simulated seconds per wall second.")
 @click.option("--empty-table", is_flag=True,
               help="Simulator: start without the scene's bricks (a carrier delivers them).")
 @click.option("--perception", type=click.Choice(["camera", "bus"]), default="camera",
               show_default=True,
               help="Where the bricks and tags come from: this process's camera, or the located "
                    "observations of a camera process on --bus (then no --camera or --table).")
-@click.option("--fps", type=click.FloatRange(min=0.1), default=30.0, show_default=True,
+@click.option("--fps", type=Finite(min=0.1, max=1000), default=30.0, show_default=True,
               help="Loop rate: frames per second of a virtual clock (simulator, fake://) and "
                    "of the wait for observations with --perception bus.")
+@record_options
+@view_option
 def pick(hal_uri: str | None, camera_uri: str | None, table_path: str | None,
          scene_path: str | None, go: bool, config_path: str | None, log_path: str | None,
          frames_dir: str | None, max_time: float, bus_uri: str | None,
          require: tuple[str, ...], speed: float, empty_table: bool, perception: str,
-         fps: float) -> None:
+         fps: float, record_path: str | None, record_images: str,
+         record_fps: float, view_at: str | None) -> None:
     """Carry each brick to the drop-off tag of its colour once the semaphore is green."""
     from armsm.config import load_pick_config
     from armsm.core import EventLog
@@ -88,29 +92,44 @@ def pick(hal_uri: str | None, camera_uri: str | None, table_path: str | None,
         raise click.UsageError("give both --hal and --camera, or neither (simulator)")
     elif hal_uri is not None and table_path is None:
         raise click.UsageError("--table is required with a real arm and camera")
+    check_outputs({"--log": log_path, "--save-frames": frames_dir, "--record": record_path},
+                  [config_path, table_path, scene_path, *uri_paths(hal_uri),
+                   *uri_paths(camera_uri)])
     config = load_pick_config(config_path) if config_path else None
     table = load_table(table_path) if table_path else None
     rig = _Rig(hal_uri, camera_uri, scene_path, empty_table)
+    recorder = result = None
     try:
         if rig.world is not None and table is None:
             from armsm.sim import calibrate_world
 
             table = calibrate_world(rig.world)
-        rig.sink = open(log_path, "w") if log_path else None  # noqa: SIM115 - rig closes it
+        rig.sink = LazyOutput(log_path, "--log") if log_path else None  # rig closes it
         machine = PickAndPlace(rig.arm, table, config, clock=rig.arm.clock,
                                log=EventLog(rig.sink))
         report = RunReporter(machine, _status_text, frames_dir=frames_dir, annotate=_annotate,
                              also=("perceiving",), decisions=lambda ev: ev.trigger in (
                                  "skip", "presence-lost", "presence-back", "why", "stale",
                                  "refused"))
+        recorder = open_recorder(
+            record_path, machine, kind="pick", images=record_images, fps=record_fps,
+            arm=rig.arm, table=table, metadata={
+                "hal": hal_uri, "camera_uri": camera_uri, "scene": scene_path,
+                "simulator": rig.world is not None, "go": go, "fps": fps,
+                "config": read_text(config_path)})
+        report.watch(recorder and recorder.on_step)
+        rig.view = start_view(machine, view_at, simulated=rig.world is not None)
+        report.watch(rig.view and rig.view.on_step)
         link, feed = rig.join(machine, bus_uri, require, perception == "bus")
+        if rig.view is not None and link is not None:
+            rig.view.watcher.attach(link)
         if go:
             machine.semaphore("green")
         elif link is not None:
             click.echo(f"waiting for the semaphore on {bus_uri}", err=True)
         elif rig.world is not None:
             click.echo("waiting for the semaphore (use --go to start)", err=True)
-        paced = link is not None and is_virtual(rig.arm.clock)
+        paced = (link is not None or rig.view is not None) and is_virtual(rig.arm.clock)
         result = run(machine, rig.camera, feed=feed, link=link, until="cycle",
                      max_time=max_time, fps=fps, speed=speed if paced else None,
                      on_step=report.on_step)
@@ -124,7 +143,7 @@ def pick(hal_uri: str | None, camera_uri: str | None, table_path: str | None,
         if rig.world is not None:
             summary["bricks_on_their_tags"] = bricks_on_their_tags(rig.world,
                                                                    machine.pick.drop_tags)
-        click.echo(json.dumps(summary))
+        click.echo(to_json(summary))
         if result.nothing_to_do:
             click.echo("armsm: nothing to do: no brick can be moved"
                        + (f" ({len(result.skipped)} skipped)" if result.skipped else ""),
@@ -133,6 +152,8 @@ def pick(hal_uri: str | None, camera_uri: str | None, table_path: str | None,
         if code:
             raise click.exceptions.Exit(code)
     finally:
+        if recorder is not None:
+            recorder.close(result)
         rig.close()
 
 
@@ -154,7 +175,7 @@ class _Rig:
     def __init__(self, hal_uri, camera_uri, scene_path, empty_table) -> None:
         import hal
 
-        self.world = self.camera = self.sink = self.bus = None
+        self.world = self.camera = self.sink = self.bus = self.view = None
         if hal_uri is None:
             from armsm.sim import BUNDLED_SCENE
             from hal.simworld import world_from_file
@@ -186,7 +207,7 @@ class _Rig:
         return link, DetectionFeed(self.bus, link) if from_bus else None
 
     def close(self) -> None:
-        for part in (self.bus, self.sink, self.camera, self.arm):
+        for part in (self.view, self.bus, self.sink, self.camera, self.arm):
             if part is not None:
                 part.close()
 

@@ -7,6 +7,8 @@ import time
 
 import click
 
+from cli.options import PORT, Finite
+
 
 @click.group()
 def sim() -> None:
@@ -14,16 +16,17 @@ def sim() -> None:
 
 
 @sim.command()
-@click.option("--udp", "udp_port", type=int, default=None, metavar="PORT",
+@click.option("--udp", "udp_port", type=PORT, default=None, metavar="PORT",
               help="Serve on UDP 127.0.0.1:PORT (the WiFi module's protocol).")
-@click.option("--tcp", "tcp_port", type=int, default=None, metavar="PORT",
+@click.option("--tcp", "tcp_port", type=PORT, default=None, metavar="PORT",
               help="Serve on TCP 127.0.0.1:PORT (open with dobot+serial://socket://...).")
 @click.option("--pty", "use_pty", is_flag=True, help="Serve on a pseudo-terminal (serial).")
-@click.option("--loss", type=click.FloatRange(0, 0.9), default=0.0, show_default=True,
+@click.option("--loss", type=Finite(0, 0.9), default=0.0, show_default=True,
               help="Probability of losing each request and each reply.")
-@click.option("--time-scale", type=click.FloatRange(min=0.01), default=1.0, show_default=True,
+@click.option("--time-scale", type=Finite(min=0.01, max=1e6), default=1.0, show_default=True,
               help="Run motions this many times faster than a real arm.")
-@click.option("--seconds", type=float, default=None, help="Stop after this long (default: Ctrl-C).")
+@click.option("--seconds", type=Finite(min=0), default=None,
+              help="Stop after this long (default: Ctrl-C).")
 def dobot(udp_port: int | None, tcp_port: int | None, use_pty: bool, loss: float,
           time_scale: float, seconds: float | None) -> None:
     """Serve a simulated Dobot Magician on loopback; print the URIs to open it with."""

@@ -125,6 +125,7 @@ BUILTIN_ARMS: dict[str, str] = {
 BUILTIN_CAMERAS: dict[str, str] = {
     "opencv": "hal.camera:open_opencv",                # a camera through OpenCV's VideoCapture
     "recorded": "hal.camera:open_recorded",            # replays a recording
+    "mcap": "hal.mcapcam:open_mcap",                   # replays a run recorded as MCAP
     "sim": "hal.simworld:open_sim_camera",             # a rendered scene (or a sim:// world's)
 }
 

@@ -30,7 +30,7 @@ def test_json_output():
 
 
 def test_no_wait():
-    r = run("arm", "--json", "move", "200", "0", "50", "--no-wait")
+    r = run("arm", "--hal", "fake://", "--json", "move", "200", "0", "50", "--no-wait")
     assert r.exit_code == 0
     assert json.loads(r.output)["done"] is False
 
@@ -39,17 +39,19 @@ def test_no_wait():
     ("args", "code", "text"),
     [
         (("move", "500", "0", "50"), 3, "too far"),
-        (("move", "200", "0", "nan"), 3, "finite"),
+        (("move", "200", "0", "nan"), 2, "not a finite number"),  # refused when parsed
         (("joints", "0", "95", "0", "0"), 3, "J2"),
         (("--hal", "warp://", "pose"), 1, "unknown arm scheme"),
         (("--hal", "dobot+udp://127.0.0.1:9?timeout=0.02&retries=0", "pose"), 4, "did not answer"),
     ],
 )
 def test_errors_are_one_line(args, code, text):
-    r = CliRunner().invoke(cli, ["arm", *args])
+    hal = [] if args[0] == "--hal" else ["--hal", "fake://"]
+    r = CliRunner().invoke(cli, ["arm", *hal, *args])
     assert r.exit_code == code, r.output
     lines = [ln for ln in r.output.splitlines() if ln.strip()]
-    assert len(lines) == 1 and lines[0].startswith("armsm: error:") and text in lines[0]
+    assert len(lines) == 1 and lines[0].startswith(("armsm: error:", "armsm: usage error:"))
+    assert text in lines[0]
     assert "Traceback" not in r.output
 
 
@@ -83,8 +85,8 @@ def test_console_script_runs_in_a_subprocess():
     ok = subprocess.run([*exe, "arm", "--hal", "fake://", "move", "200", "0", "50"],
                         capture_output=True, text=True, timeout=60)
     assert ok.returncode == 0, ok.stderr
-    bad = subprocess.run([*exe, "arm", "move", "999", "0", "0"], capture_output=True, text=True,
-                         timeout=60)
+    bad = subprocess.run([*exe, "arm", "--hal", "fake://", "move", "999", "0", "0"],
+                         capture_output=True, text=True, timeout=60)
     assert bad.returncode == 3
     assert bad.stderr.count("\n") == 1 and "Traceback" not in bad.stderr
 

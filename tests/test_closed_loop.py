@@ -153,7 +153,8 @@ def test_cli_graph():
     assert "waiting --> perceiving: green" in r.output
     r = CliRunner().invoke(cli, ["graph", "pick", "--format", "dot", "--state", "executing_grip"])
     assert r.exit_code == 0 and r.output.startswith("digraph PickAndPlace")
-    assert '"executing_grip" [label="grip", style="rounded,filled"' in r.output
+    assert ('"executing_grip" [label="grip", id="state:executing_grip", '
+            'style="rounded,filled"') in r.output
     r = CliRunner().invoke(cli, ["graph", "pick", "--state", "nowhere"])
     assert r.exit_code == 2
 

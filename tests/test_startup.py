@@ -42,7 +42,8 @@ def test_commands_that_track_nothing_load_no_filterpy_scipy_or_opencv():
     steps = loaded_after([
         ["--help"], ["arm", "--help"], ["arm", "--hal", "fake://", "pose"],
         ["bus", "--help"], ["bus", "echo", "--help"], ["sim", "--help"],
-        ["sim", "dobot", "--help"], ["graph", "--help"],
+        ["sim", "dobot", "--help"], ["graph", "--help"], ["print", "--help"],
+        ["print", "tags", "--help"], ["view", "--help"], ["replay", "--help"],
     ])
     assert [s for s in steps if s["code"]] == []
     assert [s for s in steps if s["loaded"]] == []  # not even numpy
@@ -54,6 +55,16 @@ def test_commands_that_track_nothing_load_no_filterpy_scipy_or_opencv():
     assert [s for s in steps if s["code"]] == []
     assert "stateDiagram" in steps[-2]["output"] and "digraph" in steps[-1]["output"]
     assert steps[-1]["loaded"] == ["numpy"]
+
+
+def test_printing_targets_loads_no_tracker(tmp_path):
+    """``armsm print`` draws with OpenCV but loads neither filterpy nor scipy."""
+    steps = loaded_after([["print", "tags", "0-3", "--size", "30", "--dpi", "72", "-o",
+                           str(tmp_path / "t.png")],
+                          ["print", "board", "--board", "9x6", "--square", "20", "-o",
+                           str(tmp_path / "b.svg")]])
+    assert [s for s in steps if s["code"]] == []
+    assert all("filterpy" not in s["loaded"] and "scipy" not in s["loaded"] for s in steps)
 
 
 def test_the_arm_process_of_a_cell_loads_no_tracker():

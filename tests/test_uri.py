@@ -55,7 +55,7 @@ def test_the_builtin_table_names_a_factory_for_every_scheme():
 
     assert set(BUILTIN_ARMS) == {"dobot+serial", "dobot+udp", "dofbot+i2c", "dofbot+serial",
                                  "fake", "sim"}
-    assert set(BUILTIN_CAMERAS) == {"opencv", "recorded", "sim"}
+    assert set(BUILTIN_CAMERAS) == {"opencv", "recorded", "sim", "mcap"}
     for ref in (*BUILTIN_ARMS.values(), *BUILTIN_CAMERAS.values()):
         assert callable(load_ref(ref)), ref
     listed = hal.backends("arm")

@@ -219,3 +219,143 @@ def draw_text(img: np.ndarray, lines: Sequence[str] | str, color: Color = WHITE,
     for i, s in enumerate(lines):
         cv2.putText(out, s, (6, 4 + line_h * (i + 1) - 4), _FONT, scale, color, 1, _AA)
     return out
+
+
+def draw_located(img: np.ndarray, objects: Iterable[Any], thickness: int = 2) -> np.ndarray:
+    """Objects located in the arm frame (``armsm.perceive``'s ``Located``: ``kind``, ``u``,
+    ``v`` px, ``x_mm``, ``y_mm``, ``id`` or ``color``) at their pixels: a ring (tags green,
+    bricks in their colour) and a label ``tag 3 (212, -41) mm`` / ``red (180, 60) mm``."""
+    out = _canvas(img)
+    for o in objects:
+        c = _xy((_field(o, "u"), _field(o, "v")))
+        if c is None:
+            continue
+        kind = str(_field(o, "kind"))
+        if kind == "tag":
+            col, name = GREEN, f"tag {_field(o, 'id')}"
+        else:
+            name = str(_field(o, "color"))
+            col = BRICK_DRAW_COLORS.get(name, YELLOW)
+        _circle(out, c, 7.0, col, thickness)
+        x, y = _field(o, "x_mm"), _field(o, "y_mm")
+        where = (f" ({float(x):.0f}, {float(y):.0f}) mm"
+                 if x is not None and y is not None else "")
+        _label(out, name + where, c + (9.0, -9.0), col)
+    return out
+
+
+def draw_targets(img: np.ndarray, points: Sequence[Sequence[float]],
+                 labels: Sequence[str] = (), current: int | None = None,
+                 color: Color = ORANGE) -> np.ndarray:
+    """A plan's targets at their pixels (N x 2): a cross each, joined in order by a thin line;
+    the ``current`` one (an index) large, in red and labelled (``labels[current]``). Drawn in
+    two OpenCV calls for all the targets (the path and the crosses), whatever their number."""
+    out = _canvas(img)
+    pts = np.asarray(points, dtype=float).reshape(-1, 2)
+    if not len(pts):
+        return out
+    ok = np.all(np.isfinite(pts), axis=1)
+    fixed = np.round(np.clip(np.where(ok[:, None], pts, 0.0), -_LIMIT, _LIMIT) * _ONE
+                     ).astype(np.int32)
+    cuts = np.flatnonzero(~ok) + 1  # the path breaks at a target that could not be mapped
+    path = [seg[good] for seg, good in zip(np.split(fixed, cuts), np.split(ok, cuts),
+                                           strict=True) if good.sum() >= 2]
+    if path:
+        cv2.polylines(out, [p.reshape(-1, 1, 2) for p in path], False, color, 1, _AA, _SHIFT)
+    others = [i for i in range(len(pts)) if ok[i] and i != current]
+    if others:
+        h = int(5.0 * _ONE)
+        c = fixed[others]
+        arms = [np.stack([c - (h, 0), c + (h, 0)], axis=1),
+                np.stack([c - (0, h), c + (0, h)], axis=1)]
+        segs = np.concatenate(arms).reshape(-1, 2, 1, 2)
+        cv2.polylines(out, list(segs), False, color, 1, _AA, _SHIFT)
+    if current is not None and 0 <= current < len(pts) and ok[current]:
+        p = pts[current]
+        _cross(out, p, 9.0, RED, 2)
+        if current < len(labels) and labels[current]:
+            _label(out, labels[current], p + (8.0, 14.0), RED)
+    return out
+
+
+def draw_centring(img: np.ndarray, uv: Sequence[float] | None, centre: Sequence[float],
+                  error_px: Sequence[float] | None = None, color: Color = YELLOW) -> np.ndarray:
+    """The image-centre target (a ring at ``centre``) and, with a tag at ``uv``, the centring
+    error as a line from the centre to the tag labelled ``error du, dv px``."""
+    out = _canvas(img)
+    c = _xy(centre)
+    if c is None:
+        return out
+    _circle(out, c, 10.0, color, 1)
+    _cross(out, c, 3.0, color, 1)
+    p = None if uv is None else _xy(uv)
+    if p is not None:
+        _line(out, c, p, color, 2)
+        if error_px is not None:
+            du, dv = (float(v) for v in error_px)
+            _label(out, f"error {du:+.1f}, {dv:+.1f} px", c + (12.0, 24.0), color)
+    return out
+
+
+def residual_scale(found: np.ndarray, predicted: np.ndarray, max_arrow_px: float = 40.0
+                   ) -> float:
+    """The arrow scale (a 1-2-5 number, at least 1) that draws the largest residual
+    ``predicted - found`` (N x 2 px) about ``max_arrow_px`` long."""
+    d = np.asarray(predicted, float).reshape(-1, 2) - np.asarray(found, float).reshape(-1, 2)
+    n = np.linalg.norm(d, axis=1)
+    n = n[np.isfinite(n)]
+    if not n.size or n.max() <= 0:
+        return 1.0
+    raw = max_arrow_px / float(n.max())
+    if raw <= 1.0:
+        return 1.0
+    e = 10.0 ** math.floor(math.log10(raw))
+    return max(m * e for m in (1.0, 2.0, 5.0) if m * e <= raw)
+
+
+def draw_residuals(img: np.ndarray, found: Sequence[Sequence[float]],
+                   predicted: Sequence[Sequence[float]], scale: float | None = None,
+                   color: Color = ORANGE, dot: Color = GREEN, legend: str | None = "residuals"
+                   ) -> np.ndarray:
+    """Where points were found (N x 2 px: a dot each) and their residuals: an arrow from each
+    found point towards where the model puts it (``predicted``, N x 2 px), ``scale`` times its
+    length (None: ``residual_scale``). ``legend``: a line at the bottom-left naming the scale
+    and the largest residual (px); None for none. Pixels, pixel-centre."""
+    out = _canvas(img)
+    f = np.asarray(found, float).reshape(-1, 2)
+    p = np.asarray(predicted, float).reshape(-1, 2)
+    s = residual_scale(f, p) if scale is None else float(scale)
+    for a, b in zip(f, p, strict=False):
+        if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
+            continue
+        a = np.clip(a, -_LIMIT, _LIMIT)
+        tip = np.clip(a + s * (b - a), -_LIMIT, _LIMIT)
+        if np.linalg.norm(tip - a) >= 1.0:
+            cv2.arrowedLine(out, _fix(a), _fix(tip), color, 1, _AA, _SHIFT, 0.25)
+        _circle(out, a, 1.5, dot, -1)
+    if legend is not None and len(f):
+        n = np.linalg.norm(p - f, axis=1)
+        worst = float(np.nanmax(n)) if np.any(np.isfinite(n)) else float("nan")
+        _label(out, f"{legend}: arrows x{s:g}, max {worst:.2f} px", (6.0, out.shape[0] - 8.0),
+               color)
+    return out
+
+
+def draw_cells(img: np.ndarray, grid: tuple[int, int], missing: Iterable[tuple[int, int]],
+               color: Color = RED, alpha: float = 0.3) -> np.ndarray:
+    """A ``grid`` (columns, rows) of cells over the image, its lines thin, the ``missing``
+    (column, row) cells tinted with ``color`` (a calibration's coverage)."""
+    out = _canvas(img)
+    h, w = out.shape[:2]
+    gx, gy = int(grid[0]), int(grid[1])
+    tint = out.copy()
+    for i, j in missing:
+        x0, x1 = round(i * w / gx), round((i + 1) * w / gx)
+        y0, y1 = round(j * h / gy), round((j + 1) * h / gy)
+        tint[y0:y1, x0:x1] = color
+    out = cv2.addWeighted(tint, alpha, out, 1.0 - alpha, 0.0)
+    for i in range(1, gx):
+        cv2.line(out, (round(i * w / gx), 0), (round(i * w / gx), h - 1), color, 1)
+    for j in range(1, gy):
+        cv2.line(out, (0, round(j * h / gy)), (w - 1, round(j * h / gy)), color, 1)
+    return out

@@ -34,7 +34,8 @@ Key expressions, all under one cell name (letters, digits, ``-``, ``_``)::
                                (``located``: arm frame, only from a camera process with a
                                table calibration; ``armsm.perceive.Observation``),
                                "latency_s": s (the camera's processing time)}
-    armsm/<cell>/state        {"state": str, "summary": {...}, "semaphore": str,
+    armsm/<cell>/state        {"machine": "pick" | "track" | ..., "state": str,
+                               "summary": {...}, "semaphore": str,
                                "missing": [role, ...], "why": str (why it is not moving;
                                "" while it works), "last_semaphore": {"color", "sender",
                                "seq"} | null}

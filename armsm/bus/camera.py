@@ -26,6 +26,7 @@ class CameraNode(MachineBase):
     ``table``: a ``calib.table.TableCalibration`` to publish located objects too, or None for
     pixels only. ``frames`` counts the frames published."""
 
+    NAME: ClassVar[str] = "camera"
     INITIAL: ClassVar[str] = "publishing"
     STATES: ClassVar[list] = ["publishing", "fault", "stopped"]
     TRANSITIONS: ClassVar[list] = []
@@ -35,6 +36,8 @@ class CameraNode(MachineBase):
         super().__init__(clock, log)
         self.bus, self.table = bus, table
         self.frames = 0
+        self.result: Any = None  #: the latest frame's ``vision.pipeline.VisionResult``
+        self.observation: Any = None  #: its ``armsm.perceive.Observation`` (with a table)
         self.perception = config.perception(table) if table is not None else None
         if self.perception is None:
             from vision.pipeline import VisionStep
@@ -48,12 +51,12 @@ class CameraNode(MachineBase):
             return
         t0 = time.perf_counter()
         if self.perception is not None:
-            obs = self.perception.observe(f)
-            publish_detections(self.bus, self.perception.last_result, obs,
-                               latency_s=time.perf_counter() - t0)
+            self.observation = obs = self.perception.observe(f)
+            self.result = self.perception.last_result
+            publish_detections(self.bus, self.result, obs, latency_s=time.perf_counter() - t0)
         else:
-            publish_detections(self.bus, self.vision.step(f.image, f.timestamp),
-                               latency_s=time.perf_counter() - t0)
+            self.result = self.vision.step(f.image, f.timestamp)
+            publish_detections(self.bus, self.result, latency_s=time.perf_counter() - t0)
         self.frames += 1
 
     def summary(self) -> dict[str, Any]:

@@ -148,7 +148,8 @@ class MachineLink:
         """Queue the machine's state and summary (sent by ``flush``, ``pump``)."""
         self._last_state_t = time.time()
         self.why = self.waiting_why()
-        self._outbox.append(("state", {"state": self.machine.state,
+        self._outbox.append(("state", {"machine": self.machine.NAME,
+                                       "state": self.machine.state,
                                        "summary": _plain(self.machine.summary()),
                                        "semaphore": self.applied, "missing": self.missing(),
                                        "why": self.why,
