@@ -29,7 +29,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from armsm.core import EventLog, MachineBase
+from armsm.core import EventLog
+from armsm.visits import PoseVisits
 from calib.armcal import PlannedPose, PoseSample, plan_poses
 from hal.arm import Arm
 from hal.clock import Clock
@@ -70,7 +71,7 @@ class ArmCalConfig:
         return plan_poses(self.area_mm, self.grid, self.heights_mm, self.wrist_deg)
 
 
-class ArmCalibration(MachineBase):
+class ArmCalibration(PoseVisits):
     """The machine of the module docstring. ``samples``: one ``calib.armcal.PoseSample`` per
     visited pose; ``skipped``: (pose name, reason) of poses not visited."""
 
@@ -155,14 +156,6 @@ class ArmCalibration(MachineBase):
             self._where = pose.target
             return
         self.fire("finished", f"{len(self.samples)} poses visited, {len(self.skipped)} skipped")
-
-    def step_moving(self) -> None:
-        if self.motion_finished():
-            self.fire("arrived", str(self._current))
-
-    def step_settling(self) -> None:
-        if self.now - self.entered_at >= self.config.settle_s:
-            self.fire("settled")
 
     def enter_capturing(self) -> None:
         self._frames = []

@@ -33,7 +33,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from armsm.core import EventLog, MachineBase
+from armsm.core import EventLog
+from armsm.visits import PoseVisits
 from calib.handeye import HandEyeView, PlannedView, plan_views, tag_object_points
 from hal.arm import Arm
 from hal.camerainfo import CameraModel
@@ -73,7 +74,7 @@ class HandEyeConfig:
     camera_timeout_s: float = 2.0
 
 
-class HandEyeCalibration(MachineBase):
+class HandEyeCalibration(PoseVisits):
     """The machine of the module docstring. ``views``: one ``calib.handeye.HandEyeView`` per
     visited view; ``skipped``: (view name, reason); ``failure``: why no view was planned
     (empty when it was); ``tag_xyz_mm``: the tag's centre as located at the start (seed's
@@ -224,14 +225,6 @@ class HandEyeCalibration(MachineBase):
             self.begin_motion(motion)
             return
         self.fire("finished", f"{len(self.views)} views visited, {len(self.skipped)} skipped")
-
-    def step_moving(self) -> None:
-        if self.motion_finished():
-            self.fire("arrived", str(self._current))
-
-    def step_settling(self) -> None:
-        if self.now - self.entered_at >= self.config.settle_s:
-            self.fire("settled")
 
     def enter_capturing(self) -> None:
         self._corners = []
