@@ -72,8 +72,14 @@ def test_two_sessions_in_one_process_see_each_other(cell):
         a.watch_presence()
         c.announce()
         deadline, seen = time.monotonic() + 10, []
-        while time.monotonic() < deadline and not any(isinstance(x, Message) for x in seen):
-            c.publish("semaphore", {"color": "green"})
+
+        def both() -> bool:  # liveliness and puts are separate channels: either may come first
+            return (any(isinstance(x, Message) for x in seen)
+                    and any(getattr(x, "role", None) == "carrier" for x in seen))
+
+        while time.monotonic() < deadline and not both():
+            if not any(isinstance(x, Message) for x in seen):
+                c.publish("semaphore", {"color": "green"})
             seen += a.poll(0.2)
         assert any(getattr(x, "role", None) == "carrier" for x in seen)
         msgs = [x for x in seen if isinstance(x, Message)]
