@@ -145,3 +145,22 @@ def render(cls: type[MachineBase], fmt: str = "svg", current: str | None = None,
     if done.returncode != 0:
         raise RuntimeError(f"dot failed: {done.stderr.decode(errors='replace').strip()}")
     return done.stdout
+
+
+#: the machines by ``MachineBase.NAME``: (module, class), imported when asked for
+MACHINES: dict[str, tuple[str, str]] = {
+    "pick": ("armsm.pick", "PickAndPlace"),
+    "track": ("armsm.track", "TrackAndGrasp"),
+    "camera": ("armsm.bus.camera", "CameraNode"),
+    "preview": ("armsm.view.preview", "Preview"),
+    "handeye": ("armsm.handeye", "HandEyeCalibration"),
+    "armcal": ("armsm.armcal", "ArmCalibration"),
+}
+
+
+def machine_class(name: str | None) -> type[MachineBase] | None:
+    """The machine class of a ``MachineBase.NAME`` (None for an unknown name)."""
+    import importlib
+
+    where = MACHINES.get(name or "")
+    return None if where is None else getattr(importlib.import_module(where[0]), where[1])

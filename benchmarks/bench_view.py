@@ -85,18 +85,26 @@ class Delivered:
         return getattr(self._frame, name)
 
 
-def one_run(way: str, speed: float) -> dict:
+def sim_pick():
+    """(world, machine, logged): the simulator's pick machine, and the wall time of every event
+    it logs, in the log's order (a transition and a decision listener)."""
     from armsm.pick import PickAndPlace
-    from armsm.run import run
     from armsm.sim import BUNDLED_SCENE, calibrate_world
-    from armsm.view import serve_machine
     from hal.simworld import world_from_file
 
     world = world_from_file(BUNDLED_SCENE)
     machine = PickAndPlace(world.arm, calibrate_world(world), clock=world.arm.clock)
-    logged: list[float] = []  # wall time of every event, in the log's order
+    logged: list[float] = []
     machine.on_transition(lambda ev: logged.append(time.time()))
     machine.on_decision(lambda ev: logged.append(time.time()))
+    return world, machine, logged
+
+
+def one_run(way: str, speed: float) -> dict:
+    from armsm.run import run
+    from armsm.view import serve_machine
+
+    world, machine, logged = sim_pick()
     view = page = None
     if way != "none":
         view = serve_machine(machine, "127.0.0.1:0")
@@ -145,17 +153,10 @@ def browser_latency(speed: float) -> list[float] | None:
         return None
     from playwright.sync_api import sync_playwright
 
-    from armsm.pick import PickAndPlace
     from armsm.run import run
-    from armsm.sim import BUNDLED_SCENE, calibrate_world
     from armsm.view import serve_machine
-    from hal.simworld import world_from_file
 
-    world = world_from_file(BUNDLED_SCENE)
-    machine = PickAndPlace(world.arm, calibrate_world(world), clock=world.arm.clock)
-    logged: list[float] = []
-    machine.on_transition(lambda ev: logged.append(time.time()))
-    machine.on_decision(lambda ev: logged.append(time.time()))
+    world, machine, logged = sim_pick()
     view = serve_machine(machine, "127.0.0.1:0")
     done = threading.Event()
     result: dict = {}

@@ -8,7 +8,7 @@ from __future__ import annotations
 import click
 
 from cli.options import Finite
-from cli.viewopt import announce
+from cli.viewopt import serving, start_view
 
 
 @click.command()
@@ -44,61 +44,45 @@ def view(bus_uri: str | None, camera_uri: str | None, table_path: str | None,
         raise click.UsageError("--table, --config and --intrinsics go with --camera")
     if (intrinsics_path is None) != (tag_size is None):
         raise click.UsageError("give --intrinsics and --tag-size together")
-    try:
-        import aiohttp  # noqa: F401 - only to say what is missing
-    except ImportError:
-        raise click.ClickException("armsm view needs aiohttp: pip install 'armsm[view]'") \
-            from None
     from armsm.view import parse_listen
 
     try:
-        host, port = parse_listen(listen)
+        parse_listen(listen)
     except ValueError as exc:
         raise click.BadParameter(str(exc), param_hint="--listen") from None
     if bus_uri is not None:
-        _cell(bus_uri, host, port, max_time)
+        _cell(bus_uri, listen, max_time)
     else:
-        _preview(camera_uri, table_path, config_path, intrinsics_path, tag_size, host, port,
-                 fps, max_time)
+        _preview(camera_uri, table_path, config_path, intrinsics_path, tag_size, listen, fps,
+                 max_time)
 
 
-def _cell(bus_uri: str, host: str, port: int, max_time: float) -> None:
+def _cell(bus_uri: str, listen: str, max_time: float) -> None:
     import time
 
     from armsm.bus import open_bus
-    from armsm.view import View, remote_token
-    from armsm.view.model import ViewModel
-    from armsm.view.server import ViewServer
-    from armsm.view.watch import CellWatcher
 
     with open_bus(bus_uri, role="operator") as b:
-        model = ViewModel("cell", f"armsm cell {bus_uri}")
-        watcher = CellWatcher(b, model)
-        token = remote_token(host)
-        server = _serve(ViewServer(model, host, port, on_control=watcher.request, token=token))
-        announce(View(server, watcher, token))
+        view = serving(lambda v: v.serve_cell(b, listen, title=f"armsm cell {bus_uri}"),
+                       listen, "armsm view")
         end = time.monotonic() + max_time if max_time else None
         try:
             while end is None or time.monotonic() < end:
-                watcher.pump(timeout=0.05)
+                view.watcher.pump(timeout=0.05)
         except KeyboardInterrupt:
             pass
         finally:
-            server.close()
+            view.close()
 
 
 def _preview(camera_uri: str, table_path: str | None, config_path: str | None,
-             intrinsics_path: str | None, tag_size: float | None, host: str, port: int,
-             fps: float, max_time: float) -> None:
+             intrinsics_path: str | None, tag_size: float | None, listen: str, fps: float,
+             max_time: float) -> None:
     import hal
     from armsm.config import load_pick_config
     from armsm.pick import PickMachineConfig
     from armsm.run import is_virtual, run
-    from armsm.view import View, remote_token
-    from armsm.view.model import ViewModel
     from armsm.view.preview import Preview
-    from armsm.view.server import ViewServer
-    from armsm.view.watch import MachineWatcher
     from calib.table import load_table
     from cli.main import exit_for
 
@@ -115,28 +99,17 @@ def _preview(camera_uri: str, table_path: str | None, config_path: str | None,
     cam = hal.open_camera(camera_uri)
     try:
         machine = Preview(config, table, clock=getattr(cam, "clock", None))
-        model = ViewModel("preview", f"armsm preview {camera_uri}")
-        watcher = MachineWatcher(machine, model, controls=("stop",))
-        token = remote_token(host)
-        server = _serve(ViewServer(model, host, port, on_control=watcher.request, token=token))
-        announce(View(server, watcher, token))
+        view = start_view(machine, listen, title=f"armsm preview {camera_uri}")
         try:
             paced = 1.0 if is_virtual(machine.clock) else None  # a simulator: real time
             result = run(machine, cam, until="stopped", max_time=max_time or None, rate=fps,
                          fps=fps, speed=paced, stop_when_no_frame=True,
-                         on_step=watcher.on_step)
+                         on_step=view.on_step)
         finally:
-            server.close()
+            view.close()
     finally:
         cam.close()
     code = exit_for(result, "view") if result.reason not in ("max-time", "no-frame") else 0
     if code:
         raise click.exceptions.Exit(code)
 
-
-def _serve(server):
-    try:
-        return server.start()
-    except OSError as exc:
-        raise click.ClickException(f"cannot serve the view at {server.host}:{server.port}: "
-                                   f"{exc}") from None

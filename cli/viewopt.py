@@ -29,21 +29,29 @@ def view_option(f: Any) -> Any:
              "simulator the run is then paced to the wall clock (--speed).")(f)
 
 
-def start_view(machine: Any, view_at: str | None, simulated: bool = False) -> Any:
+def start_view(machine: Any, view_at: str | None, simulated: bool = False,
+               title: str = "") -> Any:
     """The started ``armsm.view.View`` of ``machine`` at ``view_at`` (None: no view); its
     address (and a remote control token) on stderr. ``simulated``: a simulator paced to the
     wall clock, whose frames are rendered on demand: the view may spend up to a quarter of the
     loop's time on them (the pacing has far more slack than that), else 5 %."""
     if view_at is None:
         return None
+    return serving(lambda view: view.serve_machine(
+        machine, view_at, title=title, frame_budget=0.25 if simulated else 0.05), view_at)
+
+
+def serving(start: Any, view_at: str, what: str = "--view") -> Any:
+    """``start(armsm.view)`` -> a started view, announced; a missing aiohttp or a port that
+    cannot be served is one line (``click.ClickException``)."""
     try:
         import aiohttp  # noqa: F401 - only to say what is missing
 
-        from armsm.view import serve_machine
+        import armsm.view
     except ImportError:
-        raise click.ClickException("--view needs aiohttp: pip install 'armsm[view]'") from None
+        raise click.ClickException(f"{what} needs aiohttp: pip install 'armsm[view]'") from None
     try:
-        view = serve_machine(machine, view_at, frame_budget=0.25 if simulated else 0.05)
+        view = start(armsm.view)
     except OSError as exc:
         raise click.ClickException(f"cannot serve the view at {view_at}: {exc}") from None
     announce(view)

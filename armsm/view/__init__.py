@@ -45,9 +45,9 @@ def parse_listen(text: str | int, default_host: str = "127.0.0.1") -> tuple[str,
 
 @dataclass
 class View:
-    """A running view: ``url`` to open, ``on_step`` for the run loop (None for a view that
-    feeds itself), ``token`` that controls from another machine need (None: loopback only),
-    ``close()``."""
+    """A running view: ``url`` to open, ``on_step`` for the run loop (a machine's view;
+    a cell's is fed by ``watcher.pump``), ``token`` that controls from another machine need
+    (None: loopback only), ``close()``."""
 
     server: Any
     watcher: Any
@@ -71,8 +71,7 @@ class View:
 def diagram_of(name: str | None) -> str | None:
     """The SVG diagram of the machine named ``name`` (``MachineBase.NAME``), or None when the
     machine is unknown or Graphviz's dot is not installed."""
-    from armsm.graph import GraphvizMissing, render
-    from armsm.view.watch import machine_class
+    from armsm.graph import GraphvizMissing, machine_class, render
 
     cls = machine_class(name)
     if cls is None:
@@ -109,6 +108,23 @@ def serve_machine(machine: Any, listen: str | int = "127.0.0.1:8080", *, title: 
                       max_fps=max_fps)
     model.diagram_svg = diagram_of(machine.NAME)
     watcher = MachineWatcher(machine, model, controls=controls, frame_budget=frame_budget)
+    token = remote_token(host)
+    server = ViewServer(model, host, port, on_control=watcher.request, token=token).start()
+    return View(server, watcher, token)
+
+
+def serve_cell(bus: Any, listen: str | int = "127.0.0.1:8080", *, title: str = "",
+               max_fps: float = 10.0) -> View:
+    """Serve a view of the bus cell that ``bus`` (an ``armsm.bus.Bus``, opened with the role
+    ``operator``) is in, on ``listen``, and return it started; the caller's loop feeds it with
+    ``view.watcher.pump(timeout)``. Controls publish on the cell."""
+    from armsm.view.model import ViewModel
+    from armsm.view.server import ViewServer
+    from armsm.view.watch import CellWatcher
+
+    host, port = parse_listen(listen)
+    model = ViewModel("cell", title or "armsm cell", max_fps=max_fps)
+    watcher = CellWatcher(bus, model)
     token = remote_token(host)
     server = ViewServer(model, host, port, on_control=watcher.request, token=token).start()
     return View(server, watcher, token)

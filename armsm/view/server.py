@@ -336,21 +336,14 @@ class _Page:
 
 
 def _dumps(doc: Any) -> str:
-    """Strict JSON (a browser's parser takes no NaN): non-finite numbers become null."""
+    """Strict JSON (a browser's parser takes no NaN): non-finite numbers become null
+    (``armsm.core.jsonable``, only when there are any)."""
     try:
         return json.dumps(doc, allow_nan=False, default=str)
     except ValueError:
-        return json.dumps(_finite(doc), allow_nan=False, default=str)
+        from armsm.core import jsonable
 
-
-def _finite(v: Any) -> Any:
-    if isinstance(v, float):
-        return v if v == v and abs(v) != float("inf") else None
-    if isinstance(v, dict):
-        return {k: _finite(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_finite(x) for x in v]
-    return v
+        return json.dumps(jsonable(doc), allow_nan=False, default=str)
 
 
 def _encode(image: Any, draw: Callable[[Any], Any] | None, quality: int) -> bytes:

@@ -255,34 +255,7 @@ class CellWatcher(Controls):
 
 
 def _state_names(name: str) -> list[str]:
+    from armsm.graph import machine_class
+
     cls = machine_class(name)
     return cls.state_names() if cls is not None else []
-
-
-def machine_class(name: str | None) -> type | None:
-    """The machine class of a ``MachineBase.NAME`` (None for an unknown name)."""
-    if name == "pick":
-        from armsm.pick import PickAndPlace
-
-        return PickAndPlace
-    if name == "track":
-        from armsm.track import TrackAndGrasp
-
-        return TrackAndGrasp
-    if name == "camera":
-        from armsm.bus.camera import CameraNode
-
-        return CameraNode
-    if name == "preview":
-        from armsm.view.preview import Preview
-
-        return Preview
-    if name == "handeye":
-        from armsm.handeye import HandEyeCalibration
-
-        return HandEyeCalibration
-    if name == "armcal":
-        from armsm.armcal import ArmCalibration
-
-        return ArmCalibration
-    return None
