@@ -19,8 +19,9 @@ None when there is none this step.
 
 from __future__ import annotations
 
+import math
 import statistics
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, ClassVar
 
 from armsm.core import EventLog, MachineBase
@@ -57,7 +58,8 @@ class PickMachineConfig:
     cluster_mm: float = 12.0
     #: a motion may take its expected time plus this (s) before it is a fault
     motion_margin_s: float = 10.0
-    #: no frame for this long (s) while perceiving is a fault
+    #: no frame for this long (s) while perceiving is a fault (``math.inf``: wait, saying why;
+    #: ``armsm pick --perception bus`` does, as its camera is a process it sees come and go)
     camera_timeout_s: float = 2.0
     #: observations made elsewhere (``Observation.age_s``: a camera process on the bus) older
     #: than this (s) are not planned from; only stale ones for ``camera_timeout_s`` is a fault
@@ -67,6 +69,14 @@ class PickMachineConfig:
     #: per-state timeouts (s) by state name (a parent's covers its children)
     timeouts: dict[str, float] = field(default_factory=lambda: {
         "perceiving": 30.0, "homing": 60.0})
+
+    def waiting_for_cameras(self) -> PickMachineConfig:
+        """This configuration for observations from camera processes on a bus: a camera that
+        is present but silent or stale is waited for (``perceiving_why`` says so) instead of
+        being a fault (no ``camera_timeout_s``, no ``perceiving`` timeout) -- the link pauses
+        the machine when the camera itself is gone, and it may be slow under load."""
+        return replace(self, camera_timeout_s=math.inf, timeouts={
+            k: v for k, v in self.timeouts.items() if k != "perceiving"})
 
     def perception(self, table: TableCalibration) -> TablePerception:
         """Frames -> observations as this configuration sees them (detector, brick colours,
@@ -163,8 +173,6 @@ class PickAndPlace(MachineBase):
     def _table_z(self, z_mm: float) -> None:
         """Plan on the table plane of the calibration that locates the objects."""
         if self.pick.table_z_mm != z_mm:
-            from dataclasses import replace
-
             self.pick = replace(self.pick, table_z_mm=z_mm)
 
     def enter_perceiving(self) -> None:
@@ -211,6 +219,20 @@ class PickAndPlace(MachineBase):
         """While perceiving: the age (s) of the last observation refused as stale since the last
         fresh one (0: none)."""
         return self._stale if self.state == "perceiving" else 0.0
+
+    @property
+    def perceiving_why(self) -> str:
+        """While perceiving, why it does not get on (in words; "" when it does): the
+        observations are stale, or none came for longer than ``max_observation_age_s``. The
+        words stay the same while the reason lasts (the ages are in the ``stale`` decision)."""
+        if self.state != "perceiving":
+            return ""
+        limit = self.config.max_observation_age_s
+        if self._stale:
+            return f"perceiving: observations stale (older than {limit:g} s)"
+        if self.now - self.last_frame_t > limit:
+            return f"perceiving: no observation for over {limit:g} s"
+        return ""
 
     # -- planning ------------------------------------------------------------------------------
     def enter_planning(self) -> None:

@@ -96,6 +96,10 @@ def pick(hal_uri: str | None, camera_uri: str | None, table_path: str | None,
                   [config_path, table_path, scene_path, *uri_paths(hal_uri),
                    *uri_paths(camera_uri)])
     config = load_pick_config(config_path) if config_path else None
+    if perception == "bus":  # the camera is another process: wait for it, saying why
+        from armsm.pick import PickMachineConfig
+
+        config = (config or PickMachineConfig()).waiting_for_cameras()
     table = load_table(table_path) if table_path else None
     rig = _Rig(hal_uri, camera_uri, scene_path, empty_table)
     recorder = result = None

@@ -130,6 +130,47 @@ def test_stale_observations_are_not_planned_from(observations):
     assert fresh.plan is not None and not any(e.trigger == "stale" for e in fresh.log.events)
 
 
+def test_waiting_for_cameras_waits_saying_why_and_plans_once_fresh_ones_come(observations):
+    """With ``waiting_for_cameras()`` (``armsm pick --perception bus``) a silent, then stale,
+    camera is waited for far beyond the camera timeout, the machine says why in words that
+    stay the same while the reason lasts, and it plans as soon as fresh observations come."""
+    config = PickMachineConfig(max_observation_age_s=0.5).waiting_for_cameras()
+    assert config.camera_timeout_s == float("inf") and "perceiving" not in config.timeouts
+    clock = ManualClock()
+    m = PickAndPlace(hal.open_arm("fake://", clock=clock), None, config, clock=clock)
+    m.semaphore("green")
+    obs = observations[0][0]
+    feed = []
+
+    class Feed:  # what the test puts in, one a step (the run loop's feed interface)
+        pending = 0
+
+        def update(self, timeout=0.0):
+            return None
+
+        def take(self):
+            return [feed.pop(0)] if feed else []
+
+    whys = []
+
+    def note(mm, *_):
+        whys.append(mm.perceiving_why)
+
+    run(m, feed=Feed(), until=lambda mm: mm.now >= 40, max_time=60, on_step=note)
+    assert m.state == "perceiving" and m.plan is None  # 40 s of silence: no fault
+    assert set(whys) == {"", "perceiving: no observation for over 0.5 s"}
+    old = Observation(obs.t, obs.tags, obs.bricks, obs.table_z_mm, obs.size, age_s=2.0)
+    feed += [old] * 30
+    whys.clear()
+    run(m, feed=Feed(), until=lambda mm: not feed, max_time=60, on_step=note)
+    assert m.state == "perceiving" and m.plan is None
+    assert whys[-1] == "perceiving: observations stale (older than 0.5 s)"
+    young = Observation(obs.t, obs.tags, obs.bricks, obs.table_z_mm, obs.size, age_s=0.1)
+    feed += [young] * 10
+    run(m, feed=Feed(), until=lambda mm: mm.state != "perceiving", max_time=10)
+    assert m.plan is not None and not any(e.dst == "fault" for e in m.log.events)
+
+
 def test_bus_semaphore_says_when_no_arm_listens():
     from tests.helpers import invoke
 

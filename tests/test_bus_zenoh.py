@@ -338,53 +338,75 @@ def test_killing_and_restarting_each_process_in_turn_keeps_one_cell():
             p.communicate(timeout=10)
 
 
-def test_seed_scenario_completes_whichever_process_starts_first(tmp_path):
-    """The README's three processes and an echo, each of the four first (four cells at once):
-    the arm places the three bricks, the carrier leaves, the echo saw it happen."""
+@pytest.mark.timeout(420)  # three batches of eight cells, about 35 s each on two cores
+def test_seed_scenario_completes_in_every_start_order(tmp_path):
+    """The README's three processes and an echo, in all 24 start orders, each order on a cell
+    of its own (eight cells at a time, each process of a cell started a second after the one
+    before it): in every cell the arm places the three bricks, the carrier leaves, and the echo
+    saw the three placements."""
+    import itertools
+
     table = _table_file(tmp_path / "table.yaml")
+    orders = list(itertools.permutations(ROLES))
+    failed = []
+    for batch in range(0, len(orders), 8):
+        failed += _seed_scenario(orders[batch:batch + 8], table)
+    assert not failed, f"{len(failed)} of 24 orders failed:\n" + "\n".join(failed)
+
+
+def _seed_scenario(orders, table: Path) -> list[str]:
     recording = f"recorded://{ROOT / 'fixtures/recorded/table'}?loop=1"
 
     def args(role: str, uri: str) -> list[str]:
-        return {"echo": ["bus", "echo", "events", "--bus", uri, "--timeout", "90"],
+        return {"echo": ["bus", "echo", "events", "--bus", uri, "--timeout", "120"],
                 "camera": ["camera", "--bus", uri, "--camera", recording, "--table",
-                           str(table), "--fps", "10", "--max-time", "90"],
-                # speed 3: the arm's camera timeout (2 s of its virtual time) stays longer
-                # than the gaps between the camera's real-time frames (0.1 s)
+                           str(table), "--fps", "5", "--max-time", "120"],
+                # speed 2: the arm's camera timeout (2 s of its virtual time) stays longer
+                # than the gaps between the camera's real-time frames (0.2 s) on a loaded machine
                 "arm": ["pick", "--bus", uri, "--hal", "fake://", "--perception", "bus",
-                        "--require", "carrier", "--speed", "3", "--max-time", "600"],
+                        "--require", "carrier", "--speed", "2", "--max-time", "600"],
                 "carrier": ["carrier", "--bus", uri, "--no-deliver", "--wait-arm", "60",
-                            "--max-time", "90"]}[role]
+                            "--max-time", "120"]}[role]
 
     runs = []
-    for first in ROLES:
+    for order in orders:
         port = free_port()
-        uri = f"zenoh://s{port}?hub=tcp/127.0.0.1:{port}"
-        order = [first, *(r for r in ROLES if r != first)]
-        runs.append((order, {}))
-        for role in order:
-            runs[-1][1][role] = subprocess.Popen(
+        runs.append((order, f"zenoh://s{port}?hub=tcp/127.0.0.1:{port}", {}))
+    for step in range(len(ROLES)):
+        for order, uri, started in runs:
+            role = order[step]
+            started[role] = subprocess.Popen(
                 [sys.executable, "-m", "cli.main", *args(role, uri)], cwd=ROOT,
                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                 env={**os.environ, "PYTHONPATH": str(ROOT)})
-            time.sleep(0.3)
+        time.sleep(1.0)
+    failed = []
     try:
-        for order, p in runs:
-            carrier = last_json(p["carrier"], 100)
-            summary = last_json(p["arm"], 30)
-            assert carrier["phase"] == "gone", (order, carrier)
-            assert summary["placed"] == 3 and summary["ok"], (order, summary)
+        for order, _uri, p in runs:
+            name = "/".join(order)
+            try:
+                carrier = last_json(p["carrier"], 150)
+                summary = last_json(p["arm"], 30)
+            except (AssertionError, subprocess.TimeoutExpired) as exc:
+                failed.append(f"{name}: {str(exc)[-400:]}")
+                continue
+            if carrier.get("phase") != "gone" or not (summary.get("placed") == 3
+                                                      and summary.get("ok")):
+                failed.append(f"{name}: carrier {carrier}, arm {summary}")
+                continue
             for role in ("echo", "camera"):
                 p[role].kill()
             echo = p["echo"].communicate(timeout=10)[0]
-            placed = [json.loads(x) for x in echo.splitlines()
-                      if '"placed"' in x and '"decision"' in x]
-            assert len(placed) == 3, (order, echo[-2000:])
+            placed = [x for x in echo.splitlines() if '"placed"' in x and '"decision"' in x]
+            if len(placed) != 3:
+                failed.append(f"{name}: the echo saw {len(placed)} placements")
     finally:
-        for _order, p in runs:
+        for _order, _uri, p in runs:
             for q in p.values():
                 if q.poll() is None:
                     q.kill()
-                    q.communicate(timeout=10)
+                q.communicate(timeout=10)
+    return failed
 
 
 def test_a_late_echo_prints_who_is_present_and_their_state(cell, procs):

@@ -130,10 +130,7 @@ class MachineLink:
         if state == "paused":
             return "paused: " + (self.pause_reason or (
                 f"semaphore red from {last['sender']}" if last else "semaphore red"))
-        stale = getattr(m, "stale_s", 0.0)
-        if stale:
-            return f"perceiving: observations stale ({stale:.2f} s old)"
-        return ""
+        return getattr(m, "perceiving_why", "")
 
     def _explain(self) -> None:
         """A ``why`` decision (logged, printed, published) whenever the reason changes."""
