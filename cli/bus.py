@@ -122,13 +122,22 @@ def semaphore(color: str, uri: str, reason: str, wait: float, no_wait: bool) -> 
               help="Where the router listens (repeat for several).")
 @click.option("--seconds", type=Finite(min=0), default=0.0,
               help="Stop after this long (0: at Ctrl-C).")
-def router(endpoints: tuple[str, ...], seconds: float) -> None:
+@click.option("--tls", "tls_dir", metavar="DIR",
+              help="The cell's credentials for the router (ca.pem, router.pem, router.key, "
+                   "from 'armsm bus keys'): mutual TLS, and the cell's access control on all "
+                   "it passes on. Needs --cell.")
+@click.option("--cell", metavar="CELL", help="With --tls: the cell's name (as in its URI).")
+def router(endpoints: tuple[str, ...], seconds: float, tls_dir: str | None,
+           cell: str | None) -> None:
     """Run a zenoh router for cells that span several machines: every process there opens
-    zenoh://CELL?connect=tcp/THIS_HOST:7447."""
+    zenoh://CELL?connect=tcp/THIS_HOST:7447 (with --tls: ...&tls=DIR as well)."""
     from armsm.bus.zenoh_bus import open_router
 
-    session = open_router(list(endpoints))
-    click.echo(f"router: listening on {', '.join(endpoints)}", err=True)
+    if tls_dir is None and cell is not None:
+        raise click.UsageError("--cell is for a router with credentials (--tls DIR)")
+    session = open_router(list(endpoints), tls_dir, cell)
+    click.echo(f"router: listening on {', '.join(endpoints)}"
+               + (f" (mutual TLS, cell {cell})" if tls_dir else ""), err=True)
     try:
         end = time.monotonic() + seconds if seconds else None
         while end is None or time.monotonic() < end:
@@ -143,8 +152,9 @@ def router(endpoints: tuple[str, ...], seconds: float) -> None:
 @click.option("--cell", required=True, metavar="CELL", help="The cell's name (as in its URI).")
 @click.option("-o", "--out", "folder", required=True, metavar="DIR",
               type=click.Path(file_okay=False), help="Where to write the credentials.")
-@click.option("--roles", default="arm,camera,carrier,operator", show_default=True,
-              metavar="R,R...", help="A certificate and key for each of these roles.")
+@click.option("--roles", default="arm,camera,carrier,operator,router", show_default=True,
+              metavar="R,R...", help="A certificate and key for each of these roles "
+                                     "(router: for 'armsm bus router --tls').")
 @click.option("--days", type=click.IntRange(1, 36500), default=3650, show_default=True,
               help="How long the certificates are valid.")
 @click.option("--force", is_flag=True, help="Replace credentials that are there already.")

@@ -419,3 +419,73 @@ def test_who_is_present_follows_the_certificate(creds):
         assert seen == {("camera", c.sender), ("operator", o.sender)}
         recalled = a.recall(("semaphore",), timeout=1.0)
         assert [(r.sender, r.body["color"]) for r in recalled] == [(o.sender, "red")]
+
+
+@needs_zenoh
+@pytest.mark.slow
+def test_a_router_with_credentials_passes_on_only_what_each_certificate_may_send(creds):
+    """``armsm bus router --tls`` as a process, and every member a zenoh client of it (so all
+    traffic goes through the router): the camera's greens and stops, and its token as a
+    carrier, are dropped by the router's access control; a process without credentials, or
+    with another CA's, is not let in (a client without its router gives up, saying so); the
+    carrier's green reaches the arm through the router."""
+    cell_dir, stranger_dir = creds
+    port = free_port()
+    router = subprocess.Popen(
+        [sys.executable, "-m", "cli.main", "bus", "router", "--listen", f"tcp/127.0.0.1:{port}",
+         "--tls", str(cell_dir), "--cell", CELL, "--seconds", "40"], cwd=ROOT,
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        env={**os.environ, "PYTHONPATH": str(ROOT)})
+    procs = [router]
+    link = None
+    try:
+        wait_listening(port)
+        client = f"zenoh://{CELL}?mode=client&connect=tcp/127.0.0.1:{port}"
+        m, arm = machine()
+        link = MachineLink(m, open_bus(f"{client}&tls={cell_dir}", role="arm"),
+                           state_period_s=0.2)
+        procs += [sender(client, "carrier", 3.0),
+                  sender(f"{client}&tls={stranger_dir}", "carrier", 3.0),
+                  sender(f"{client}&tls={cell_dir}", "camera", 3.0, also="carrier")]
+        end, roles = time.monotonic() + 4.0, set()
+        while time.monotonic() < end:
+            link.pump(0.05)
+            roles |= set(link.peers.values())
+            assert not moved(m, arm), m.state
+        camera = report(procs[3])
+        assert not moved(m, arm) and link.allow.refused == 0  # dropped by the router
+        assert roles == {"camera"}
+        assert "state" in camera["topics"] and camera["roles"] == ["arm"]
+        for stranger in procs[1:3]:  # no TLS, or another CA's: the router lets neither in
+            out, err = stranger.communicate(timeout=30)
+            assert stranger.returncode != 0 and not out.strip(), (out, err[-1000:])
+            assert "no zenoh router answered" in err, err[-1000:]
+        procs.append(sender(f"{client}&tls={cell_dir}", "carrier", 8.0, stop=False))
+        end = time.monotonic() + 8.0
+        while not m.log.reasons("green") and time.monotonic() < end:
+            link.pump(0.05)
+        assert m.log.reasons("green") == ["semaphore green"], m.state
+        assert link.green_role == "carrier"
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+            p.communicate(timeout=10)
+        if link is not None:
+            link.bus.close()
+
+
+@needs_zenoh
+def test_a_router_with_bad_credentials_or_no_cell_is_one_line(creds, tmp_path):
+    cell_dir, _ = creds
+    broken = tmp_path / "broken"
+    broken.mkdir()
+    for name in ("ca.pem", "arm.pem", "arm.key"):  # no router certificate
+        (broken / name).write_bytes((cell_dir / name).read_bytes())
+    for args, says in [(["--tls", str(broken), "--cell", CELL], "router.pem"),
+                       (["--tls", str(cell_dir)], "--cell"),
+                       (["--cell", CELL], "--tls")]:
+        res = invoke("bus", "router", "--listen", "tcp/127.0.0.1:1", *args, "--seconds", "0.1")
+        assert res.exit_code in (1, 2) and says in res.stderr, (args, res.output)
+        assert len(res.stderr.strip().splitlines()) == 1, res.stderr
+

@@ -47,6 +47,13 @@ SENDERS: dict[str, tuple[str, ...]] = {
     "events": ("arm",),
 }
 
+#: the common name of ``armsm bus router``'s certificate: trusted to forward what the cell's
+#: members send (it enforces the same table on what it receives from them)
+ROUTER = "router"
+
+#: the certificates ``make_keys`` makes by default: every role's and the router's
+KEY_ROLES = (*ROLES, ROUTER)
+
 CA_CERT, CA_KEY = "ca.pem", "ca.key"
 #: every kind of zenoh message the access control knows (zenoh 1.x)
 _MESSAGES = ("put", "delete", "declare_subscriber", "query", "reply", "declare_queryable",
@@ -103,8 +110,9 @@ def access_control(cell: str, roles: Iterable[str] = ROLES) -> dict:
     cell enforces it on what it receives): default deny; a peer whose certificate's common
     name is a role may put (and answer recalls) on that role's topics of ``SENDERS`` and
     declare liveliness tokens under ``alive/<role>/``; any peer of the cell (its certificate
-    verified against the cell CA by TLS) may subscribe, query and declare queryables; we send
-    anything of the cell to any of them."""
+    verified against the cell CA by TLS) may subscribe, query and declare queryables; the
+    cell's router (common name ``ROUTER``) may pass on anything of the cell, as it applies this
+    table itself to what it receives; we send anything of the cell to any of them."""
     base = f"armsm/{cell}/"  # as armsm.bus.key
     rules = [
         {"id": "member", "permission": "allow", "flows": ["ingress"],
@@ -114,6 +122,12 @@ def access_control(cell: str, roles: Iterable[str] = ROLES) -> dict:
     ]
     subjects: list[dict] = [{"id": "member"}]  # any peer: only the cell's get through TLS
     policies = [{"rules": ["member", "egress"], "subjects": ["member"]}]
+    # the router forwards members' puts, recall answers and tokens: each checked by the router
+    # on arrival from its sender (the router's own access control is this same table)
+    rules.append({"id": "forward", "permission": "allow", "flows": ["ingress"],
+                  "messages": ["put", "reply", "liveliness_token"], "key_exprs": [f"{base}**"]})
+    subjects.append({"id": "router", "cert_common_names": [ROUTER]})
+    policies.append({"rules": ["forward"], "subjects": ["router"]})
     for role in roles:
         keys = [f"{base}{t}" for t in topics_of(role)]
         keys += [f"{base}retained/*/{t}" for t in topics_of(role)]
@@ -252,7 +266,7 @@ def tls_config(creds: Credentials) -> dict:
 
 
 # -- making credentials ---------------------------------------------------------------------------
-def make_keys(cell: str, folder: str | os.PathLike, roles: Iterable[str] = ROLES, *,
+def make_keys(cell: str, folder: str | os.PathLike, roles: Iterable[str] = KEY_ROLES, *,
               force: bool = False, days: int = 3650) -> list[Path]:
     """Make a cell's credentials in ``folder`` (see the module docstring): a new CA and a
     certificate and key per role, valid ``days`` days. Refuses (``BusError``) to replace any

@@ -25,6 +25,8 @@ DEFAULT_HUB = "tcp/127.0.0.1:7447"
 #: topic -> (congestion control, priority) names of zenoh's enums; see the module docstring
 TOPIC_QOS = {"detections": ("DROP", "DATA")}
 CONTROL_QOS = ("BLOCK", "INTERACTIVE_HIGH")
+#: how long a client (``mode=client``) waits for its router before it gives up, ms
+CLIENT_TIMEOUT_MS = 10000
 _OPTIONS = {"listen", "connect", "mode", "multicast", "hub", "tls"}
 #: retry a listen or connect that failed (port taken, nobody there yet) every 0.1-0.5 s, forever
 _RETRY = '{"period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 1.5}'
@@ -103,7 +105,8 @@ def zenoh_config(opts: dict[str, list[str]], role: str = "node", cell: str | Non
     conf.insert_json5("listen/retry", _RETRY)
     conf.insert_json5("connect/endpoints", json.dumps(connect))
     conf.insert_json5("connect/exit_on_failure", "false")
-    conf.insert_json5("connect/timeout_ms", "-1")
+    # a peer opens at once and keeps trying; a client is nothing without its router
+    conf.insert_json5("connect/timeout_ms", str(CLIENT_TIMEOUT_MS) if mode == "client" else "-1")
     conf.insert_json5("connect/retry", _RETRY)
     multicast = (opts.get("multicast") or ["0"])[-1] in ("1", "true", "yes")
     conf.insert_json5("scouting/multicast/enabled", json.dumps(multicast))
@@ -112,21 +115,42 @@ def zenoh_config(opts: dict[str, list[str]], role: str = "node", cell: str | Non
     return conf
 
 
-def open_router(listen: list[str]) -> Any:
+def open_router(listen: list[str], tls: str | None = None, cell: str | None = None) -> Any:
     """A zenoh router session listening on ``listen`` (close it to stop); ``BusError`` when
-    it cannot start (a port taken, a bad endpoint)."""
+    it cannot start (a port taken, a bad endpoint, bad credentials). See ``router_config``."""
+    config = router_config(listen, tls, cell)
     zenoh = _zenoh()
     try:
-        return zenoh.open(router_config(listen))
+        return zenoh.open(config)
     except zenoh.ZError as exc:
         raise BusError(f"cannot start the zenoh router on {', '.join(listen)}: {exc}") from None
 
 
-def router_config(listen: list[str]) -> Any:
+def router_config(listen: list[str], tls: str | None = None, cell: str | None = None) -> Any:
     """A ``zenoh.Config`` of a zenoh router listening on ``listen`` (``armsm bus router``):
-    it forwards discovery (gossip) and, between peers that cannot reach each other, data."""
+    it forwards discovery (gossip) and, between peers that cannot reach each other (or
+    clients, ``mode=client``), data. With ``tls=DIR``, for the cell ``cell`` only: the
+    router's credentials in DIR (``ca.pem``, ``router.pem``, ``router.key``; checked first,
+    ``BusError`` naming the file), mutual TLS on ``tls/`` endpoints, and the cell's access
+    control on everything it receives (``armsm.bus.security``), so it passes on only what
+    each sender's certificate may send."""
     zenoh = _zenoh()
     conf = zenoh.Config()
+    if tls is not None:
+        from armsm.bus.security import (
+            ROUTER,
+            access_control,
+            check_credentials,
+            tls_config,
+            tls_endpoints,
+        )
+
+        if not cell:
+            raise BusError("a router with credentials needs the cell's name (--cell)")
+        listen = tls_endpoints(listen)
+        creds = check_credentials(tls, ROUTER, cell)
+        conf.insert_json5("transport/link/tls", json.dumps(tls_config(creds)))
+        conf.insert_json5("access_control", json.dumps(access_control(cell)))
     conf.insert_json5("mode", '"router"')
     conf.insert_json5("listen/endpoints", json.dumps(listen))
     conf.insert_json5("scouting/multicast/enabled", "false")
@@ -141,9 +165,15 @@ class ZenohBus(Bus):
         super().__init__(cell, sender, role)
         zenoh = _zenoh()
         self._kind = zenoh.SampleKind
+        config = zenoh_config(opts or {}, role, cell)
         try:
-            self.session = zenoh.open(zenoh_config(opts or {}, role, cell))
+            self.session = zenoh.open(config)
         except zenoh.ZError as exc:
+            mode, _, connect = topology(opts or {})
+            if mode == "client" and "Unable to connect" in str(exc):
+                raise BusError(f"cannot open the zenoh session: no zenoh router answered at "
+                               f"{', '.join(connect)} within {CLIENT_TIMEOUT_MS / 1000:g} s "
+                               "(mode=client needs one)") from None
             raise BusError(f"cannot open the zenoh session: {exc}") from None
         self._pubs: dict[str, Any] = {}
         self._subs: list[Any] = []
