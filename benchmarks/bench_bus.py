@@ -6,7 +6,7 @@ in-process bus.
     python benchmarks/bench_bus.py [--runs 3] [--cycles 200] [--listeners 8] [--listener echo|poll]
                                    [--cameras 8] [--seconds 5] [--fps 30] [--flood-seconds 3]
                                    [--skip latency,paced,flood]
-                                   [--listener-nice 19] [--gap-ms 100]   # diagnostics
+                                   [--listener-priority normal] [--gap-ms 100]   # diagnostics
 
 (about 2-2.5 minutes with the defaults on a shared 2-core VM).
 
@@ -26,11 +26,11 @@ that opens the bus and polls, decoding every message); runs with 0 and with N li
 alternate (``--runs`` of each, fresh processes every run). Each run also prints when the arm
 process's zenoh callback queued the green (so the latency splits into delivery and the arm's
 own handling), how long the carrier's ``publish()`` took, and the CPU (cores) the arm, the
-listeners and the carrier used during the cycles. Diagnostics: ``--listener-nice 19`` runs the
-listeners at the lowest priority (if the latency recovers, they delay the arm by taking its
-CPU, not through the bus); ``--gap-ms`` waits between cycles (idle listeners when the green
-comes). In-process: the same machine and link on an ``inproc://`` bus, ``publish`` then ``pump``
-on one thread.
+listeners and the carrier used during the cycles. The listeners run at ``armsm bus echo``'s
+default priority, ``idle`` (``--listener-priority low``: nice 19; ``normal``: they compete with
+the arm for the CPU); ``--gap-ms`` waits between cycles (idle listeners when the green comes).
+In-process: the same machine and link on an ``inproc://`` bus, ``publish`` then ``pump`` on one
+thread.
 
 (2) Detections at 30 fps: ``--cameras N`` processes, each publishing through
 ``publish_detections`` the body a camera process (``armsm camera --table``) sends for the seed
@@ -174,14 +174,16 @@ def cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / _TICK
 
 
-def start_listeners(uri: str, n: int, kind: str, folder: str, nice: int = 0) -> list:
+def start_listeners(uri: str, n: int, kind: str, folder: str, priority: str = "idle") -> list:
     out = []
     for i in range(n):
         path = os.path.join(folder, f"listener{i}.out")
         f = open(path, "w")  # noqa: SIM115 - closed in stop_listeners
-        cmd = ([str(ARMSM), "bus", "echo", "--bus", uri] if kind == "echo" else
-               [sys.executable, __file__, "--listener-side", uri])
-        pre = (lambda: os.nice(nice)) if nice else None
+        cmd = ([str(ARMSM), "bus", "echo", "--bus", uri, "--priority", priority]
+               if kind == "echo" else [sys.executable, __file__, "--listener-side", uri])
+        pre = None if kind == "echo" or priority == "normal" else (  # as echo does it
+            lambda: (os.setpriority(os.PRIO_PROCESS, 0, 19), priority == "idle" and
+                     os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))))
         out.append((subprocess.Popen(cmd, stdout=f, stderr=subprocess.DEVNULL, preexec_fn=pre),
                     f, path))
     return out
@@ -207,7 +209,7 @@ def stop_listeners(listeners: list, kind: str) -> list[int]:
     return counts
 
 
-def latency_zenoh(cycles: int, listeners: int = 0, kind: str = "echo", nice: int = 0,
+def latency_zenoh(cycles: int, listeners: int = 0, kind: str = "echo", priority: str = "idle",
                   gap_s: float = 0.0) -> dict:
     """One run: the latencies (s), what each listener received, CPU use during the cycles."""
     uri = hub_uri("lat")
@@ -216,7 +218,7 @@ def latency_zenoh(cycles: int, listeners: int = 0, kind: str = "echo", nice: int
         b.subscribe("state")
         b.watch_presence()
         arm = subprocess.Popen([sys.executable, __file__, "--arm-side", uri])
-        lis = start_listeners(uri, listeners, kind, tmp, nice)
+        lis = start_listeners(uri, listeners, kind, tmp, priority)
         try:
             present: set[str] = set()
             end = time.monotonic() + 60
@@ -551,9 +553,9 @@ def main() -> None:
     ap.add_argument("--listeners", type=int, default=8, help="extra listener processes")
     ap.add_argument("--listener", choices=("echo", "poll"), default="echo",
                     help="listener kind: armsm bus echo, or a process that polls")
-    ap.add_argument("--listener-nice", type=int, default=0, metavar="N",
-                    help="run the listeners at this nice level (a diagnostic: 19 shows "
-                         "whether they delay the arm by taking its CPU)")
+    ap.add_argument("--listener-priority", choices=("idle", "low", "normal"), default="idle",
+                    help="the listeners' CPU priority (armsm bus echo --priority; default "
+                         "idle, echo's own default; normal: they compete with the arm)")
     ap.add_argument("--gap-ms", type=float, default=0.0, metavar="MS",
                     help="wait this long after the arm paused before the next green (a "
                          "diagnostic; default: back to back)")
@@ -591,13 +593,12 @@ def main() -> None:
         res: dict[int, list[dict]] = {n: [] for n in cases}
         for r in range(args.runs):
             for n in cases if r % 2 == 0 else cases[::-1]:
-                x = latency_zenoh(args.cycles, n, args.listener, args.listener_nice,
+                x = latency_zenoh(args.cycles, n, args.listener, args.listener_priority,
                                   args.gap_ms / 1e3)
                 res[n].append(x)
                 recv = (f"; each listener received {span(x['received'], '{:.0f}')} messages"
                         if n else "")
-                kind = args.listener + (f", nice {args.listener_nice}" if args.listener_nice
-                                        else "")
+                kind = f"{args.listener}, priority {args.listener_priority}"
                 print(f"  run {r + 1}, {n} extra listeners ({kind}): "
                       f"p50 {pct(x['lat'], 0.5) * 1e3:.3f} ms, p99 {pct(x['lat'], 0.99) * 1e3:.3f}"
                       f" ms, max {max(x['lat']) * 1e3:.3f} ms (to the arm's zenoh callback "

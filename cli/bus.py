@@ -6,7 +6,7 @@ import time
 
 import click
 
-from cli.options import Finite, to_json
+from cli.options import Finite, lower_priority, priority_option, to_json
 
 DEFAULT_BUS = "zenoh://cell"
 
@@ -26,10 +26,13 @@ def bus() -> None:
               help="Stop after S seconds (0: never).")
 @click.option("--presence/--no-presence", default=True, show_default=True,
               help="Also print peers appearing and leaving.")
-def echo(topic: str, uri: str, count: int, timeout: float, presence: bool) -> None:
+@priority_option("idle")
+def echo(topic: str, uri: str, count: int, timeout: float, presence: bool, priority: str) -> None:
     """Print the messages on TOPIC (default: all) as JSON lines: first who is present and
     their last state and semaphore (marked "recalled"), then what arrives."""
     from armsm.bus import RETAINED, Message, open_bus
+
+    lower_priority(priority)
 
     b = open_bus(uri, role="operator")
     n, end = 0, time.monotonic() + timeout if timeout > 0 else None

@@ -161,3 +161,32 @@ def to_json(obj: object, **kw) -> str:
         return v
 
     return json.dumps(clean(obj), allow_nan=False, **kw)
+
+
+def priority_option(default: str):
+    """``--priority idle|low|normal`` for the commands that only watch a cell (``bus echo``:
+    idle, ``view``: low, as its page's stop button must stay responsive): see
+    ``lower_priority``."""
+    return click.option(
+        "--priority", type=click.Choice(["idle", "low", "normal"]), default=default,
+        show_default=True,
+        help="CPU priority of this watcher: idle runs only on CPU time the cell's machines "
+             "on this computer leave (Linux SCHED_IDLE; it may fall behind in a burst), low "
+             "is nice 19, normal competes with them.")
+
+
+def lower_priority(kind: str) -> None:
+    """Lower this process's CPU priority: ``idle`` (Linux ``SCHED_IDLE``: it runs only when
+    nothing else wants the CPU, and yields at once when something does), ``low`` (nice 19),
+    ``normal`` (unchanged). Only ever lowers it; without the means (another system), nothing.
+    Call it before any thread starts (zenoh's, a web server's): on Linux a thread keeps the
+    priority it was started with."""
+    if kind == "normal":
+        return
+    try:
+        if os.getpriority(os.PRIO_PROCESS, 0) < 19:
+            os.setpriority(os.PRIO_PROCESS, 0, 19)
+        if kind == "idle":
+            os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+    except (OSError, AttributeError):
+        pass

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import click
 
-from cli.options import Finite
+from cli.options import Finite, lower_priority, priority_option
 from cli.viewopt import serving, start_view
 
 
@@ -34,9 +34,10 @@ from cli.viewopt import serving, start_view
               show_default=True, help="With --camera: frames read per second at most.")
 @click.option("--max-time", type=Finite(min=0, max=1e7), default=0.0, metavar="S",
               help="End after this many seconds (0: run until Ctrl-C).")
+@priority_option("low")
 def view(bus_uri: str | None, camera_uri: str | None, table_path: str | None,
          config_path: str | None, intrinsics_path: str | None, tag_size: float | None,
-         listen: str, fps: float, max_time: float) -> None:
+         listen: str, fps: float, max_time: float, priority: str) -> None:
     """Serve a live page of a bus cell (--bus) or a camera preview (--camera)."""
     if (bus_uri is None) == (camera_uri is None):
         raise click.UsageError("give --bus URI (a cell) or --camera URI (a preview), one of them")
@@ -50,6 +51,7 @@ def view(bus_uri: str | None, camera_uri: str | None, table_path: str | None,
         parse_listen(listen)
     except ValueError as exc:
         raise click.BadParameter(str(exc), param_hint="--listen") from None
+    lower_priority(priority)
     if bus_uri is not None:
         _cell(bus_uri, listen, max_time)
     else:

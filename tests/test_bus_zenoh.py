@@ -425,3 +425,28 @@ def test_a_late_echo_prints_who_is_present_and_their_state(cell, procs):
     assert state["body"]["state"] == "waiting"
     assert state["body"]["why"] == "waiting for the semaphore (none received yet)"
     assert arm.poll() is None  # still waiting
+
+
+@pytest.mark.parametrize(("priority", "policy", "nice"), [
+    ("idle", os.SCHED_IDLE, 19), ("low", os.SCHED_OTHER, 19), ("normal", os.SCHED_OTHER, 0)])
+def test_a_watcher_runs_every_thread_at_its_priority(cell, procs, priority, policy, nice):
+    """``armsm bus echo --priority`` (idle by default): every thread of the process, zenoh's
+    too, runs with that scheduling policy and nice level, so a watcher yields the CPU to the
+    cell's machines on the same computer."""
+    uri, _ = cell
+    p = procs("bus", "echo", "--bus", uri, "--timeout", "20",
+              *(["--priority", priority] if priority != "idle" else []))
+    tasks = Path(f"/proc/{p.pid}/task")
+    end = time.monotonic() + 15
+    while time.monotonic() < end and len(list(tasks.iterdir())) < 3:  # zenoh's threads started
+        time.sleep(0.1)
+    time.sleep(0.5)
+    seen = {}
+    for t in tasks.iterdir():
+        tid = int(t.name)
+        try:
+            seen[tid] = (os.sched_getscheduler(tid), os.getpriority(os.PRIO_PROCESS, tid))
+        except OSError:  # a thread that ended meanwhile
+            pass
+    assert len(seen) >= 3, seen
+    assert set(seen.values()) == {(policy, nice)}, seen
