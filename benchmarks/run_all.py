@@ -47,6 +47,7 @@ QUICK: dict[str, list[str]] = {
     "bench_track": ["--runs", "5"],
     "bench_view": ["--rounds", "1"],
     "bench_vision": ["--frames", "20", "--reps", "1"],
+    "bench_vision_hd": ["--frames", "6", "--runs", "1", "--tags", "1,20"],
 }
 
 

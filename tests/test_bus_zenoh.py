@@ -6,10 +6,12 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -358,31 +360,36 @@ def _seed_scenario(orders, table: Path) -> list[str]:
     recording = f"recorded://{ROOT / 'fixtures/recorded/table'}?loop=1"
 
     def args(role: str, uri: str) -> list[str]:
-        return {"echo": ["bus", "echo", "events", "--bus", uri, "--timeout", "120"],
+        return {"echo": ["bus", "echo", "events", "--bus", uri, "--timeout", "150"],
                 "camera": ["camera", "--bus", uri, "--camera", recording, "--table",
-                           str(table), "--fps", "5", "--max-time", "120"],
-                # speed 2: the arm's camera timeout (2 s of its virtual time) stays longer
-                # than the gaps between the camera's real-time frames (0.2 s) on a loaded machine
+                           str(table), "--fps", "3", "--max-time", "120"],
                 "arm": ["pick", "--bus", uri, "--hal", "fake://", "--perception", "bus",
                         "--require", "carrier", "--speed", "2", "--max-time", "600"],
                 "carrier": ["carrier", "--bus", uri, "--no-deliver", "--wait-arm", "60",
                             "--max-time", "120"]}[role]
 
     runs = []
+    folder = Path(tempfile.mkdtemp(prefix="seed-echo-"))
     for order in orders:
         port = free_port()
         runs.append((order, f"zenoh://s{port}?hub=tcp/127.0.0.1:{port}", {}))
     for step in range(len(ROLES)):
-        for order, uri, started in runs:
+        for k, (order, uri, started) in enumerate(runs):
             role = order[step]
+            # the echo (a watcher: idle priority, it may lag while the cell is busy) to a file
+            out = open(folder / f"echo{k}.jsonl", "w") if role == "echo" else subprocess.PIPE  # noqa: SIM115
+            # nice 10: 32 processes at once yield to the rest of the suite (its timeouts)
             started[role] = subprocess.Popen(
                 [sys.executable, "-m", "cli.main", *args(role, uri)], cwd=ROOT,
-                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                stdout=out, stderr=subprocess.PIPE, text=True, preexec_fn=lambda: os.nice(10),
                 env={**os.environ, "PYTHONPATH": str(ROOT)})
+            if role == "echo":
+                out.close()
         time.sleep(1.0)
     failed = []
     try:
-        for order, _uri, p in runs:
+        done = []
+        for k, (order, _uri, p) in enumerate(runs):
             name = "/".join(order)
             try:
                 carrier = last_json(p["carrier"], 150)
@@ -394,18 +401,25 @@ def _seed_scenario(orders, table: Path) -> list[str]:
                                                       and summary.get("ok")):
                 failed.append(f"{name}: carrier {carrier}, arm {summary}")
                 continue
-            for role in ("echo", "camera"):
-                p[role].kill()
-            echo = p["echo"].communicate(timeout=10)[0]
-            placed = [x for x in echo.splitlines() if '"placed"' in x and '"decision"' in x]
-            if len(placed) != 3:
-                failed.append(f"{name}: the echo saw {len(placed)} placements")
+            p["camera"].kill()
+            done.append((k, name))
+
+        def placements(k: int) -> int:
+            text = (folder / f"echo{k}.jsonl").read_text()
+            return sum('"placed"' in x and '"decision"' in x for x in text.splitlines())
+
+        end = time.monotonic() + 30  # the echoes catch up once the cells are quiet
+        while time.monotonic() < end and any(placements(k) < 3 for k, _ in done):
+            time.sleep(0.2)
+        failed += [f"{name}: the echo saw {placements(k)} placements"
+                   for k, name in done if placements(k) != 3]
     finally:
         for _order, _uri, p in runs:
             for q in p.values():
                 if q.poll() is None:
                     q.kill()
                 q.communicate(timeout=10)
+        shutil.rmtree(folder, ignore_errors=True)
     return failed
 
 

@@ -57,6 +57,15 @@ class DetectorConfig:
     the sampled bits (really applied, unlike the binding's int truncation); ``threads``: worker
     threads; ``min_decision_margin``: detections with a smaller decision margin (a 0..255 grey
     level difference) are dropped.
+
+    ``candidates``: how a whole image is searched. ``"none"`` (default): one library pass.
+    ``"aruco"``: OpenCV's ``ArucoDetector`` (``DICT_APRILTAG_36h11``, one adaptive-threshold window
+    of ``candidate_window_px`` px) finds candidate quads, decoded or not, on the image shrunk by
+    ``candidate_decimate`` (an integer, area averaging); the library then runs on a grid-aligned
+    crop around each candidate (margin ``8 * quad_decimate`` px, as for ``roi``), so corners,
+    centres and ids are the library's (see ``detect``'s note on crops). Tag36h11 only. Tags that
+    OpenCV does not see as a quad are missed: measure before relying on it
+    (benchmarks/bench_vision_hd.py).
     """
 
     family: str = "tag36h11"
@@ -66,8 +75,20 @@ class DetectorConfig:
     decode_sharpening: float = 0.25
     threads: int = 1
     min_decision_margin: float = 10.0
+    candidates: str = "none"
+    candidate_decimate: int = 2
+    candidate_window_px: int = 13
 
     def __post_init__(self) -> None:
+        if self.candidates not in ("none", "aruco"):
+            raise ValueError(f"candidates must be 'none' or 'aruco', got {self.candidates!r}")
+        if self.candidates == "aruco" and self.family != "tag36h11":
+            raise ValueError(f"candidates='aruco' needs family 'tag36h11' (OpenCV's "
+                             f"DICT_APRILTAG_36h11), got {self.family!r}")
+        for name, least in (("candidate_decimate", 1), ("candidate_window_px", 3)):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < least:
+                raise ValueError(f"bad detector setting {name}={value!r} (an integer >= {least})")
         if self.family not in FAMILIES:
             raise ValueError(
                 f"unknown tag family {self.family!r} (one family per detector; "
@@ -262,6 +283,67 @@ def camera_tuple(camera: Any) -> tuple[float, float, float, float]:
     return fx, fy, cx, cy
 
 
+def _aruco_for(window_px: int) -> Any:
+    """A cached ``cv2.aruco.ArucoDetector`` for tag36h11 with one threshold window (px)."""
+    with _NATIVE_LOCK:
+        det = _ARUCO.get(window_px)
+        if det is None:
+            import cv2
+
+            params = cv2.aruco.DetectorParameters()
+            params.adaptiveThreshWinSizeMin = params.adaptiveThreshWinSizeMax = int(window_px)
+            params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_NONE
+            dictionary = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_APRILTAG_36h11)
+            det = _ARUCO[window_px] = cv2.aruco.ArucoDetector(dictionary, params)
+        return det
+
+
+_ARUCO: dict[int, Any] = {}
+
+#: OpenCV's aruco corners of a tag36h11 marker, reordered to the AprilTag order (bottom-left,
+#: bottom-right, top-right, top-left): aruco's bitmaps are the official tags turned 180 degrees
+#: and its order is clockwise, so for one physical tag ``aruco = apriltag[[1, 0, 3, 2]]``
+#: (shared/reference/apriltag.md) and the same permutation maps back.
+ARUCO_TO_APRILTAG = (1, 0, 3, 2)
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """A quad that may be a tag: ``corners`` 4 x (x, y) px, pixel-centre convention, full-image
+    coordinates; for a decoded one (``id`` set) in the AprilTag order, else as OpenCV found it."""
+
+    id: int | None
+    corners: tuple[tuple[float, float], ...]
+
+
+def find_candidates(gray: np.ndarray, decimate: int = 2, window_px: int = 13) -> list[Candidate]:
+    """Candidate tag36h11 quads in a 2-D uint8 ``gray`` image from OpenCV's aruco detector, run on
+    the image shrunk ``decimate`` times (area averaging) with one adaptive-threshold window of
+    ``window_px`` px: decoded markers first (``id`` set, AprilTag corner order), then the quads
+    it rejected. A shrunk pixel i covers full pixels f*i .. f*i + f - 1, so its centre is at
+    ``f * i + (f - 1) / 2`` in full-image pixel-centre coordinates (OpenCV's convention, which
+    aruco's corners follow)."""
+    import cv2
+
+    f = int(decimate)
+    img = gray
+    if f > 1:
+        h, w = gray.shape[0] // f, gray.shape[1] // f
+        if min(h, w) < 8:
+            return []
+        img = cv2.resize(gray[:h * f, :w * f], (w, h), interpolation=cv2.INTER_AREA)
+    corners, ids, rejected = _aruco_for(int(window_px)).detectMarkers(img)
+    out = []
+    order = list(ARUCO_TO_APRILTAG)
+    for k, quad in enumerate(corners):
+        pts = np.asarray(quad, dtype=float).reshape(4, 2)[order] * f + (f - 1) / 2.0
+        out.append(Candidate(int(np.ravel(ids)[k]), tuple((float(x), float(y)) for x, y in pts)))
+    for quad in rejected:
+        pts = np.asarray(quad, dtype=float).reshape(4, 2) * f + (f - 1) / 2.0
+        out.append(Candidate(None, tuple((float(x), float(y)) for x, y in pts)))
+    return out
+
+
 def _window(roi: Sequence[float], shape: tuple[int, int], align: int) -> tuple[int, ...] | None:
     """(x0, y0, x1, y1) requested (clipped) and the crop start snapped to the library's grid."""
     if len(roi) != 4 or not all(math.isfinite(float(v)) for v in roi):
@@ -331,6 +413,9 @@ class TagDetector:
             size = float(tag_size_mm)
             if not math.isfinite(size) or size <= 0:
                 raise ValueError(f"tag_size_mm must be > 0, got {tag_size_mm!r}")
+        settings = self._settings
+        if roi is None and settings.candidates == "aruco":
+            return self._detect_candidates(gray, timestamp, camera, tag_size_mm)
         ox = oy = 0
         keep = None
         if roi is not None:
@@ -393,3 +478,21 @@ class TagDetector:
             )
         out.sort(key=lambda d: (d.id, d.center[1], d.center[0]))
         return out
+
+    def _detect_candidates(self, gray: np.ndarray, timestamp: float | None, camera: Any,
+                           tag_size_mm: float | None) -> list[TagDetection]:
+        """The library on a window around each aruco candidate (``DetectorConfig.candidates``)."""
+        s = self._settings
+        margin = 8.0 * s.quad_decimate + s.candidate_decimate
+        found: list[TagDetection] = []
+        for cand in find_candidates(gray, s.candidate_decimate, s.candidate_window_px):
+            pts = np.asarray(cand.corners)
+            (x0, y0), (x1, y1) = pts.min(axis=0) - margin, pts.max(axis=0) + margin + 1
+            for det in self.detect(gray, timestamp, camera, tag_size_mm,
+                                   roi=(x0, y0, x1, y1)):
+                # windows of one tag's quads overlap: keep one detection per tag
+                if not any(d.id == det.id and abs(d.center[0] - det.center[0]) < 1.0
+                           and abs(d.center[1] - det.center[1]) < 1.0 for d in found):
+                    found.append(det)
+        found.sort(key=lambda d: (d.id, d.center[1], d.center[0]))
+        return found

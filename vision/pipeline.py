@@ -43,7 +43,10 @@ undetected in a frame of its current miss streak (it may be outside its window),
 ``full_frame_every`` frames have passed since the last full pass (this is how tags that newly
 enter the view, or come back after their track ended, are found: up to ``full_frame_every - 1``
 frames late), or the merged windows cover more than ``roi_max_area_fraction`` of the image (a
-full pass is about as cheap then).
+full pass is about as cheap then). That last test is made as early as it can be: when the
+windows' exact union (before merging, which only grows it) is already over the limit, no merging
+is done; ``merge_windows`` itself groups all overlapping windows at once (numpy), so planning
+costs tens of microseconds per track, not a quadratic Python loop.
 """
 
 from __future__ import annotations
@@ -212,6 +215,21 @@ def _largest_sigma(p2: np.ndarray) -> float:
     return math.sqrt(max(0.5 * (a + d) + math.hypot(0.5 * (a - d), b), 0.0))
 
 
+def _union_area(boxes: list[Window], w: int, h: int) -> int:
+    """Pixels of a w x h image covered by at least one of the half-open ``boxes`` (exact: a
+    coordinate-compressed raster of their edges)."""
+    b = np.asarray(boxes, dtype=np.int64).reshape(-1, 4)
+    # sorted(set(...)), not np.unique: its first call imports numpy.ma (~50 ms, a first-frame stall)
+    xs = np.array(sorted(set(b[:, [0, 2]].ravel().tolist())), dtype=np.int64)
+    ys = np.array(sorted(set(b[:, [1, 3]].ravel().tolist())), dtype=np.int64)
+    cover = np.zeros((len(ys), len(xs)), dtype=np.int32)
+    i0, i1 = np.searchsorted(ys, b[:, 1]), np.searchsorted(ys, b[:, 3])
+    j0, j1 = np.searchsorted(xs, b[:, 0]), np.searchsorted(xs, b[:, 2])
+    for a, c, d, e in zip(i0.tolist(), i1.tolist(), j0.tolist(), j1.tolist(), strict=True):
+        cover[a:c, d:e] = 1
+    return int((cover[:-1, :-1] * np.outer(np.diff(ys), np.diff(xs))).sum())
+
+
 def _gray(image: np.ndarray) -> np.ndarray:
     """2-D uint8 grey from grey or BGR (already checked)."""
     if image.ndim == 2:
@@ -248,21 +266,44 @@ def _check_depth(depth: Any, shape: tuple[int, int]) -> np.ndarray:
 
 def merge_windows(windows: list[Window]) -> list[Window]:
     """Merge overlapping half-open windows (x0, y0, x1, y1) into their bounding boxes until none
-    overlap; sorted by (y0, x0)."""
-    out = list(windows)
-    merged = True
-    while merged:
-        merged = False
-        for i in range(len(out)):
-            for j in range(i + 1, len(out)):
-                a, b = out[i], out[j]
-                if a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3]:
-                    out[i] = (min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3]))
-                    del out[j]
-                    merged = True
-                    break
-            if merged:
-                break
+    overlap; sorted by (y0, x0).
+
+    The result is the one of merging any overlapping pair until none is left (each merge is
+    forced: bounding boxes only grow); computed here a group at a time, all pairs at once."""
+    if len(windows) < 2:
+        return [tuple(int(v) for v in w) for w in windows]
+    boxes = np.asarray(windows, dtype=np.int64).reshape(-1, 4)
+    while True:
+        x0, y0, x1, y1 = (boxes[:, k] for k in range(4))
+        overlap = ((x0[:, None] < x1[None, :]) & (x0[None, :] < x1[:, None])
+                   & (y0[:, None] < y1[None, :]) & (y0[None, :] < y1[:, None]))
+        n = len(boxes)
+        if int(overlap.sum()) == n:  # only the diagonal: nothing left to merge
+            break
+        # connected groups of overlapping boxes (union-find over the overlapping pairs)
+        parent = list(range(n))
+        for i, j in np.argwhere(np.triu(overlap, 1)).tolist():
+            while parent[i] != i:
+                i = parent[i]
+            while parent[j] != j:
+                j = parent[j]
+            if i != j:
+                parent[max(i, j)] = min(i, j)
+        roots = []
+        for i in range(n):
+            r = i
+            while parent[r] != r:
+                r = parent[r]
+            roots.append(r)
+        bounds: dict[int, list[int]] = {}
+        for r, (a0, b0, a1, b1) in zip(roots, boxes.tolist(), strict=True):
+            g = bounds.get(r)
+            if g is None:
+                bounds[r] = [a0, b0, a1, b1]
+            else:
+                g[0], g[1], g[2], g[3] = min(g[0], a0), min(g[1], b0), max(g[2], a1), max(g[3], b1)
+        boxes = np.asarray(list(bounds.values()), dtype=np.int64)
+    out = [(int(a), int(b), int(c), int(d)) for a, b, c, d in boxes]
     return sorted(out, key=lambda w: (w[1], w[0]))
 
 
@@ -331,8 +372,11 @@ class VisionStep:
                 self._radius.pop(tr.tag_id, None)
                 self._last_det.pop(tr.tag_id, None)
 
-        tracks = tuple(TrackedTag.of(tr, None if depth is None else self._depth(depth, tr))
-                       for tr in confirmed)
+        if depth is None:
+            tracks = tuple(TrackedTag.of(tr) for tr in confirmed)
+        else:
+            readings = self._depths(depth, confirmed)
+            tracks = tuple(TrackedTag.of(tr, d) for tr, d in zip(confirmed, readings, strict=True))
         h, w = shape
         rois = ((0, 0, w, h),) if full else tuple(windows)
         area = sum((x1 - x0) * (y1 - y0) for x0, y0, x1, y1 in rois)
@@ -362,21 +406,26 @@ class VisionStep:
         if self._since_full + 1 >= cfg.full_frame_every:
             return True, "periodic", []
         h, w = shape
+        limit = cfg.roi_max_area_fraction * w * h
         boxes = []
+        covered = 0  # px: sum of the windows' clipped areas, an upper bound on their union
         for tr in live:
-            x, p = tr.predict(t)
+            u, v, sigma, speed = tr.predicted_window(t)
             half = (self._radius.get(tr.tag_id, 0.0) + cfg.roi_fixed_margin_px
-                    + cfg.roi_margin_sigma * _largest_sigma(p[:2, :2])
-                    + math.hypot(x[2], x[3]) * (t - tr.last_time))
-            centres = [(x[0], x[1])] + ([self._last_det[tr.tag_id]] if tr.missed else [])
-            for u, v in centres:
-                x0, y0 = max(math.floor(u - half), 0), max(math.floor(v - half), 0)
-                x1, y1 = min(math.ceil(u + half) + 1, w), min(math.ceil(v + half) + 1, h)
+                    + cfg.roi_margin_sigma * sigma + speed * (t - tr.last_time))
+            centres = [(u, v)] + ([self._last_det[tr.tag_id]] if tr.missed else [])
+            for cu, cv in centres:
+                x0, y0 = max(math.floor(cu - half), 0), max(math.floor(cv - half), 0)
+                x1, y1 = min(math.ceil(cu + half) + 1, w), min(math.ceil(cv + half) + 1, h)
                 if x1 > x0 and y1 > y0:
                     boxes.append((x0, y0, x1, y1))
+                    covered += (x1 - x0) * (y1 - y0)
+        if covered > limit and _union_area(boxes, w, h) > limit:
+            # merging only grows the area: the windows would cover too much, stop here
+            return True, "roi_area", []
         windows = merge_windows(boxes)
         area = sum((x1 - x0) * (y1 - y0) for x0, y0, x1, y1 in windows)
-        if area > cfg.roi_max_area_fraction * w * h:
+        if area > limit:
             return True, "roi_area", []
         return False, "roi", windows
 
@@ -414,9 +463,43 @@ class VisionStep:
             self._buffer.fill(0)
         return self._buffer
 
-    def _depth(self, depth: np.ndarray, track: TagTrack) -> DepthReading:
-        u, v = track.center
+    def _depths(self, depth: np.ndarray, tracks: list[TagTrack]) -> list[DepthReading]:
+        """``depth_at`` at each track's centre, the same readings: the first window of every
+        track that lies inside the image is read for all tracks at once (one gather, one sort);
+        a track whose first window is clipped or holds too few valid pixels goes through
+        ``depth_at`` itself (it then grows the window)."""
         rows, cols = depth.shape
-        if not (-0.5 <= u < cols - 0.5 and -0.5 <= v < rows - 0.5):
-            return DepthReading(mm=None, valid=False, radius=0, n_valid=0)
-        return depth_at(depth, u, v, **self._depth_kw)
+        kw = self._depth_kw
+        r0 = int(kw["start_radius"])
+        out: list[DepthReading | None] = [None] * len(tracks)
+        batch: list[int] = []
+        pix: list[tuple[int, int]] = []
+        for i, tr in enumerate(tracks):
+            u, v = tr.center
+            if not (-0.5 <= u < cols - 0.5 and -0.5 <= v < rows - 0.5):
+                out[i] = DepthReading(mm=None, valid=False, radius=0, n_valid=0)
+                continue
+            col, row = math.floor(u + 0.5), math.floor(v + 0.5)
+            if r0 <= row < rows - r0 and r0 <= col < cols - r0:
+                batch.append(i)
+                pix.append((row, col))
+        if batch:
+            k = np.arange(-r0, r0 + 1)
+            rc = np.asarray(pix)
+            win = depth[(rc[:, 0, None, None] + k[None, :, None]),
+                        (rc[:, 1, None, None] + k[None, None, :])].reshape(len(batch), -1)
+            mm = win.astype(np.float64) * kw["scale_mm"]
+            with np.errstate(invalid="ignore"):
+                good = (np.isfinite(mm) & (mm != 0) & (mm >= kw["min_mm"])
+                        & (mm <= kw["max_mm"]))
+            n_good = good.sum(axis=1)
+            ordered = np.sort(np.where(good, mm, np.inf), axis=1)
+            for j, i in enumerate(batch):
+                n = int(n_good[j])
+                if n >= kw["min_valid"]:
+                    mid = 0.5 * (ordered[j, (n - 1) // 2] + ordered[j, n // 2])
+                    out[i] = DepthReading(mm=float(mid), valid=True, radius=r0, n_valid=n)
+        for i, tr in enumerate(tracks):
+            if out[i] is None:
+                out[i] = depth_at(depth, *tr.center, **kw)
+        return out  # type: ignore[return-value]

@@ -24,6 +24,11 @@ Model (per frame, ``dt`` = this frame's timestamp minus the previous one, in s; 
     initial      x0 = [u0, v0, 0, 0],  P0 = diag(sigma_m^2, sigma_m^2, sigma_v0^2, sigma_v0^2)
                  (sigma_v0 = initial_velocity_sigma_px_s: a tag may already move when first seen)
 
+Cost. The filter itself (predict, update) is filterpy's; what the tracker asks of a track
+besides (the gate's d^2 = y^T S^-1 y, the predicted search window, the speed's std) is read from
+its x and P with the 2 x 2 algebra written out in scalars, the same numbers as the matrix form
+(tests/test_tracks.py checks them), at a few microseconds a tag.
+
 The continuous form is used rather than the discrete (piecewise-constant) one because it stays
 consistent under a varying frame interval: two steps of dt/2 give the same Q as one step of dt.
 
@@ -142,7 +147,7 @@ class TagTrack:
         from filterpy.kalman import KalmanFilter  # loaded by the tracker (TagTracker)
 
         kf = KalmanFilter(dim_x=4, dim_z=2)
-        kf.x = np.array([[center[0]], [center[1]], [0.0], [0.0]])
+        kf.x = np.array([[float(center[0])], [float(center[1])], [0.0], [0.0]])
         sm2 = config.measurement_sigma_px**2
         sv2 = config.initial_velocity_sigma_px_s**2
         kf.P = np.diag([sm2, sm2, sv2, sv2])
@@ -177,12 +182,14 @@ class TagTrack:
     @property
     def center(self) -> tuple[float, float]:
         """Filtered centre (u, v), px, at ``last_time``."""
-        return float(self._kf.x[0, 0]), float(self._kf.x[1, 0])
+        x = self._kf.x
+        return float(x[0, 0]), float(x[1, 0])
 
     @property
     def velocity(self) -> tuple[float, float]:
         """Filtered velocity (du/dt, dv/dt), px/s."""
-        return float(self._kf.x[2, 0]), float(self._kf.x[3, 0])
+        x = self._kf.x
+        return float(x[2, 0]), float(x[3, 0])
 
     @property
     def speed(self) -> float:
@@ -242,6 +249,24 @@ class TagTrack:
         p = f @ self._kf.P @ f.T + process_noise(dt, self.config.q_px2_s3)
         return x[:, 0], p
 
+    def predicted_window(self, t: float) -> tuple[float, float, float, float]:
+        """(u, v, sigma, speed) predicted to ``t`` (s, >= ``last_time``) without changing the
+        track: the centre (px), sqrt of the largest eigenvalue of the 2 x 2 position covariance
+        (px) and |velocity| (px/s). What :meth:`predict` gives, without building arrays."""
+        dt = _check_time(t) - self.last_time
+        if dt < 0:
+            raise ValueError(f"cannot predict backwards: t={t} s < last_time={self.last_time} s")
+        q = self.config.q_px2_s3
+        (u, v, du, dv), p = self._kf.x[:, 0].tolist(), self._kf.P.tolist()
+        # the position block of F P F^T + Q(dt) (F, Q: module doc), written out
+        qa = q * dt**3 / 3.0
+        a = p[0][0] + dt * (p[0][2] + p[2][0]) + dt * dt * p[2][2] + qa
+        d = p[1][1] + dt * (p[1][3] + p[3][1]) + dt * dt * p[3][3] + qa
+        b = 0.5 * (p[0][1] + p[1][0] + dt * (p[0][3] + p[2][1] + p[1][2] + p[3][0])) \
+            + dt * dt * 0.5 * (p[2][3] + p[3][2])
+        largest = 0.5 * (a + d) + math.hypot(0.5 * (a - d), b)
+        return u + dt * du, v + dt * dv, math.sqrt(max(largest, 0.0)), math.hypot(du, dv)
+
     def __repr__(self) -> str:
         u, v = self.center
         du, dv = self.velocity
@@ -255,13 +280,19 @@ class TagTrack:
         self.last_time = t
         self.age += 1
 
-    def _mahalanobis_sq(self, z: np.ndarray) -> float:
-        y = z.reshape(2, 1) - H @ self._kf.x
-        s = H @ self._kf.P @ H.T + self._kf.R
-        return float((y.T @ np.linalg.solve(s, y))[0, 0])
+    def innovation_distance_sq(self, z: Any) -> float:
+        """d^2 = y^T S^-1 y of a measured centre ``z`` = (u, v) px against the track as it is
+        now (y = z - H x, S = H P H^T + R; the 2 x 2 S inverted in closed form): the gate
+        compares it with ``TrackerConfig.gate``."""
+        x, p, r = self._kf.x, self._kf.P, self._kf.R
+        y0, y1 = float(z[0]) - float(x[0, 0]), float(z[1]) - float(x[1, 0])
+        s00, s11 = float(p[0, 0] + r[0, 0]), float(p[1, 1] + r[1, 1])
+        s01 = 0.5 * float(p[0, 1] + p[1, 0] + r[0, 1] + r[1, 0])
+        det = s00 * s11 - s01 * s01
+        return (y0 * y0 * s11 - 2.0 * y0 * y1 * s01 + y1 * y1 * s00) / det
 
-    def _accept(self, z: np.ndarray, t: float) -> None:
-        self._kf.update(z.reshape(2, 1))
+    def _accept(self, z: Any, t: float) -> None:
+        self._kf.update(np.array([[float(z[0])], [float(z[1])]]))
         self.hits += 1
         self.missed = 0
         self.rejections = 0
@@ -279,8 +310,9 @@ def _check_time(t: float) -> float:
     return t
 
 
-def _parse(det: Any) -> tuple[Any, np.ndarray]:
-    """(tag id, centre) from an object with ``.id``/``.tag_id`` and ``.center``, or a pair."""
+def _parse(det: Any) -> tuple[Any, Any]:
+    """(tag id, centre (u, v) px as a float pair or array) from an object with ``.id``/``.tag_id``
+    and ``.center``, or an ``(id, (u, v))`` pair."""
     if hasattr(det, "center") and (hasattr(det, "id") or hasattr(det, "tag_id")):
         tag_id = det.id if hasattr(det, "id") else det.tag_id
         center = det.center
@@ -288,6 +320,10 @@ def _parse(det: Any) -> tuple[Any, np.ndarray]:
         tag_id, center = det
     else:
         raise ValueError(f"detection needs .id and .center or be (id, (u, v)), got {det!r}")
+    if type(center) is tuple and len(center) == 2:  # fast path: TagDetection.center
+        u, v = center
+        if type(u) is float and type(v) is float and math.isfinite(u) and math.isfinite(v):
+            return tag_id, center
     try:
         c = np.asarray(center, dtype=float).reshape(-1)
     except (TypeError, ValueError):
@@ -361,7 +397,7 @@ class TagTracker:
             if zs is None:
                 track.missed += 1
             else:
-                d2, z = min(((track._mahalanobis_sq(z), z) for z in zs), key=lambda p: p[0])
+                d2, z = min(((track.innovation_distance_sq(z), z) for z in zs), key=lambda p: p[0])
                 if d2 <= cfg.gate:
                     track._accept(z, t)
                 else:
