@@ -121,12 +121,23 @@ def test_control_topics_wait_for_room_and_detections_may_drop(cell):
         assert pubs["detections"].congestion_control == zenoh.CongestionControl.DROP
 
 
-def test_seed_scenario_arm_and_carrier_processes(cell, procs):
-    arm_uri, peer_uri = cell
-    arm = procs("pick", "--bus", arm_uri, "--empty-table", "--speed", "20", "--max-time", "600")
-    car = procs("carrier", "--bus", peer_uri, "--wait-arm", "20", "--max-time", "40")
-    carrier = last_json(car, 45)
-    summary = last_json(arm, 20)
+@pytest.mark.parametrize("order", [("arm", "carrier", "echo"), ("carrier", "echo", "arm"),
+                                   ("echo", "carrier", "arm")])
+def test_the_readmes_simulated_cell_in_any_start_order(cell, procs, order):
+    """The README's first example (the arm on the simulator with an empty table, the carrier
+    delivering the bricks, an echo of the events), started in the order given a second apart:
+    the carrier delivers and leaves, the arm places the three bricks on their tags."""
+    uri, _ = cell
+    args = {"arm": ("pick", "--bus", uri, "--empty-table", "--require", "carrier", "--speed",
+                    "20", "--max-time", "600"),
+            "carrier": ("carrier", "--bus", uri, "--wait-arm", "30", "--max-time", "60"),
+            "echo": ("bus", "echo", "events", "--bus", uri, "--timeout", "60")}
+    started = {}
+    for role in order:
+        started[role] = procs(*args[role])
+        time.sleep(1.0)
+    carrier = last_json(started["carrier"], 70)
+    summary = last_json(started["arm"], 20)
     assert carrier["phase"] == "gone", carrier
     assert summary["placed"] == 3 and summary["bricks_on_their_tags"] == 3, summary
 
