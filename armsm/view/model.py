@@ -98,6 +98,11 @@ class ViewModel:
                     "sent_at": time.time()}
 
     # -- frames ----------------------------------------------------------------------------------
+    @property
+    def frame_wall(self) -> float:
+        """Wall time (``time.monotonic``) the last frame was handed over (-inf before any)."""
+        return self._frame_wall
+
     def wants_frame(self) -> bool:
         """True when a page watches and the last frame was handed over at least one period ago
         (wall clock): only then should the machine's thread call ``put_frame``."""

@@ -76,6 +76,8 @@ class ViewServer:
         self._jpeg_lock: asyncio.Lock | None = None
         self._error: BaseException | None = None
         self.frames_encoded = 0  #: frames drawn and encoded so far (for tests and benchmarks)
+        self._woken_for = -1  # model.events_total when the pages were last woken for events
+        self._poller: asyncio.Task | None = None
         model.listen(self._changed)
 
     # -- life ------------------------------------------------------------------------------------
@@ -140,6 +142,7 @@ class ViewServer:
             return
         self._jpeg_lock = asyncio.Lock()
         self._loop = loop
+        self._poller = loop.create_task(self._poll())  # cancelled with the loop's tasks
         ready.set()
         try:
             loop.run_forever()
@@ -168,10 +171,17 @@ class ViewServer:
 
     # -- changes ---------------------------------------------------------------------------------
     def _changed(self) -> None:
-        """The model's listener (any thread): wake the pages, if any."""
+        """The model's listener (the machine's thread): a new event (a transition, a
+        decision) wakes the pages at once; any other change (times, pose, a frame) is left to
+        ``_poll``, so a quiet frame costs the machine's thread no wake-up of the server's
+        loop (a system call, and the loop's thread taking the interpreter lock meanwhile)."""
         loop = self._loop
         if not self._clients or loop is None:
             return
+        events = self.model.events_total
+        if events == self._woken_for:
+            return
+        self._woken_for = events
         try:
             loop.call_soon_threadsafe(self._wake)
         except RuntimeError:  # the loop closed meanwhile
@@ -180,6 +190,18 @@ class ViewServer:
     def _wake(self) -> None:
         for ev in self._clients:
             ev.set()
+
+    async def _poll(self) -> None:
+        """While a page watches: every status period, wake the pages when the model changed
+        (version or frame) since the last look."""
+        seen = (-1, -1)
+        while True:
+            await asyncio.sleep(self.status_period_s)
+            if self._clients:
+                now = (self.model.version, self.model.frame_seq)
+                if now != seen:
+                    seen = now
+                    self._wake()
 
     # -- handlers --------------------------------------------------------------------------------
     async def _index(self, request: Any) -> Any:
