@@ -30,6 +30,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from armsm.core import EventLog
+from armsm.tables import ARMCAL
 from armsm.visits import PoseVisits
 from calib.armcal import PlannedPose, PoseSample, plan_poses
 from hal.arm import Arm
@@ -75,20 +76,12 @@ class ArmCalibration(PoseVisits):
     """The machine of the module docstring. ``samples``: one ``calib.armcal.PoseSample`` per
     visited pose; ``skipped``: (pose name, reason) of poses not visited."""
 
-    NAME: ClassVar[str] = "armcal"
-    INITIAL: ClassVar[str] = "idle"
+    # the tables: armsm/tables.py (ARMCAL)
+    NAME: ClassVar[str] = ARMCAL.NAME
+    INITIAL: ClassVar[str] = ARMCAL.INITIAL
+    STATES: ClassVar[list] = ARMCAL.STATES
+    TRANSITIONS: ClassVar[list] = ARMCAL.TRANSITIONS
     RECOVERY_STATE: ClassVar[str] = "stopped"
-    STATES: ClassVar[list] = ["idle", "moving", "settling", "capturing", "returning", "done",
-                              "fault", "stopped"]
-    TRANSITIONS: ClassVar[list] = [
-        ["start", "idle", "moving"],
-        ["arrived", "moving", "settling"],
-        ["settled", "settling", "capturing"],
-        ["captured", "capturing", "moving"],
-        ["finished", "moving", "returning"],
-        ["returned", "returning", "done"],
-        ["recover", "fault", "stopped"],
-    ]
 
     def __init__(self, arm: Arm, config: ArmCalConfig | None = None, *,
                  clock: Clock | None = None, log: EventLog | None = None,

@@ -28,12 +28,10 @@ from typing import Any, ClassVar, TextIO
 
 from transitions.extensions import HierarchicalMachine
 
+from armsm.tables import COMMON, SEP, state_names
 from hal.arm import Motion
 from hal.clock import Clock, SystemClock
 from hal.errors import HalError, NotRespondingError
-
-SEP = "_"  # transitions' default nested-state separator; state names never contain it
-
 
 _PLAIN_TRANSITION_KEYS = frozenset({"trigger", "source", "dest", "conditions", "unless"})
 _PLAIN_STATE_KEYS = frozenset({"name", "children", "initial"})
@@ -188,10 +186,8 @@ class MachineBase:
     RECOVERY_STATE: ClassVar[str] = ""
     arm: Any = None  #: the machine's ``hal.Arm`` (subclasses set it)
     fault_reason: str = ""
-    COMMON_TRANSITIONS: ClassVar[list] = [
-        {"trigger": "stop", "source": "*", "dest": "stopped"},
-        {"trigger": "fault", "source": "*", "dest": "fault", "unless": "_is_stopped"},
-    ]
+    #: stop from anywhere, fault from anywhere but stopped (``armsm.tables.COMMON``)
+    COMMON_TRANSITIONS: ClassVar[list] = COMMON
 
     def __init__(self, clock: Clock | None = None, log: EventLog | None = None,
                  timeouts: dict[str, float] | None = None, *, motion_margin_s: float = 10.0,
@@ -233,17 +229,7 @@ class MachineBase:
     @classmethod
     def state_names(cls) -> list[str]:
         """Every state, nested ones with their full name (``grasping_approach``)."""
-        out: list[str] = []
-
-        def walk(items: list, prefix: str) -> None:
-            for s in items:
-                name = s if isinstance(s, str) else s["name"]
-                out.append(prefix + name)
-                if isinstance(s, dict) and s.get("children"):
-                    walk(s["children"], prefix + name + SEP)
-
-        walk(cls.STATES, "")
-        return out
+        return state_names(cls.STATES)
 
     def is_in(self, name: str) -> bool:
         """True in ``name`` or in any of its substates."""

@@ -6,10 +6,16 @@ Rendered straight from ``STATES`` and ``TRANSITIONS``, so the picture is the dec
 
 from __future__ import annotations
 
-from armsm.core import SEP, MachineBase
+from typing import Any
+
+from armsm.tables import SEP, TABLES, MachineTable
+
+#: what a diagram is drawn from: an ``armsm.tables.MachineTable`` or a machine class (the
+#: same attributes: ``NAME``, ``INITIAL``, ``STATES``, ``TRANSITIONS``, ``COMMON_TRANSITIONS``)
+Tables = Any
 
 
-def _transitions(cls: type[MachineBase]) -> list[tuple[str, str, str]]:
+def _transitions(cls: Tables) -> list[tuple[str, str, str]]:
     out = []
     for t in list(cls.TRANSITIONS) + list(cls.COMMON_TRANSITIONS):
         if isinstance(t, dict):
@@ -21,7 +27,7 @@ def _transitions(cls: type[MachineBase]) -> list[tuple[str, str, str]]:
     return out
 
 
-def _compounds(cls: type[MachineBase]) -> dict[str, dict]:
+def _compounds(cls: Tables) -> dict[str, dict]:
     """Full name -> declaration of every state that has children."""
     out: dict[str, dict] = {}
 
@@ -40,7 +46,7 @@ def _first(decl: dict) -> str:
     return decl.get("initial") or (first if isinstance(first, str) else first["name"])
 
 
-def _leaf(cls: type[MachineBase], name: str) -> str:
+def _leaf(cls: Tables, name: str) -> str:
     """The leaf a transition to ``name`` ends in (a compound state's initial child)."""
     comp = _compounds(cls)
     while name in comp:
@@ -52,7 +58,7 @@ def _mid(name: str) -> str:
     return name.replace(SEP, "__")
 
 
-def mermaid(cls: type[MachineBase], current: str | None = None) -> str:
+def mermaid(cls: Tables, current: str | None = None) -> str:
     """A Mermaid state diagram of ``cls`` (``*`` sources drawn from a note-like pseudo state)."""
     lines = ["stateDiagram-v2", f"    [*] --> {_mid(cls.INITIAL)}"]
 
@@ -84,9 +90,9 @@ def mermaid(cls: type[MachineBase], current: str | None = None) -> str:
     return "\n".join(lines) + "\n"
 
 
-def dot(cls: type[MachineBase], current: str | None = None) -> str:
+def dot(cls: Tables, current: str | None = None) -> str:
     """A graphviz dot digraph of ``cls``, nested states as clusters."""
-    lines = [f"digraph {cls.__name__} {{", "    compound=true;",
+    lines = [f"digraph {getattr(cls, 'CLASS', '') or cls.__name__} {{", "    compound=true;",
              "    node [shape=box, style=rounded];",
              f'    start [shape=point]; start -> "{_leaf(cls, cls.INITIAL)}";']
     active = set()
@@ -124,7 +130,7 @@ class GraphvizMissing(RuntimeError):
 PICTURES = ("svg", "png")
 
 
-def render(cls: type[MachineBase], fmt: str = "svg", current: str | None = None,
+def render(cls: Tables, fmt: str = "svg", current: str | None = None,
            timeout_s: float = 20.0) -> bytes:
     """The diagram of ``cls`` as a picture (``fmt``: ``svg`` or ``png``), laid out by Graphviz's
     ``dot`` from ``dot(cls, current)``. In the SVG every state is a group with the id
@@ -147,20 +153,7 @@ def render(cls: type[MachineBase], fmt: str = "svg", current: str | None = None,
     return done.stdout
 
 
-#: the machines by ``MachineBase.NAME``: (module, class), imported when asked for
-MACHINES: dict[str, tuple[str, str]] = {
-    "pick": ("armsm.pick", "PickAndPlace"),
-    "track": ("armsm.track", "TrackAndGrasp"),
-    "camera": ("armsm.bus.camera", "CameraNode"),
-    "preview": ("armsm.view.preview", "Preview"),
-    "handeye": ("armsm.handeye", "HandEyeCalibration"),
-    "armcal": ("armsm.armcal", "ArmCalibration"),
-}
-
-
-def machine_class(name: str | None) -> type[MachineBase] | None:
-    """The machine class of a ``MachineBase.NAME`` (None for an unknown name)."""
-    import importlib
-
-    where = MACHINES.get(name or "")
-    return None if where is None else getattr(importlib.import_module(where[0]), where[1])
+def table_of(name: str | None) -> MachineTable | None:
+    """The tables of the machine named ``name`` (``MachineBase.NAME``; None when unknown),
+    from ``armsm.tables``: drawing them loads no machine."""
+    return TABLES.get(name or "")

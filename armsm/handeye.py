@@ -34,6 +34,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from armsm.core import EventLog
+from armsm.tables import HANDEYE
 from armsm.visits import PoseVisits
 from calib.handeye import HandEyeView, PlannedView, plan_views, tag_object_points
 from hal.arm import Arm
@@ -80,22 +81,12 @@ class HandEyeCalibration(PoseVisits):
     (empty when it was); ``tag_xyz_mm``: the tag's centre as located at the start (seed's
     hand-eye; arm frame, mm)."""
 
-    NAME: ClassVar[str] = "handeye"
-    INITIAL: ClassVar[str] = "idle"
+    # the tables: armsm/tables.py (HANDEYE)
+    NAME: ClassVar[str] = HANDEYE.NAME
+    INITIAL: ClassVar[str] = HANDEYE.INITIAL
+    STATES: ClassVar[list] = HANDEYE.STATES
+    TRANSITIONS: ClassVar[list] = HANDEYE.TRANSITIONS
     RECOVERY_STATE: ClassVar[str] = "stopped"
-    STATES: ClassVar[list] = ["idle", "locating", "moving", "settling", "capturing",
-                              "returning", "done", "fault", "stopped"]
-    TRANSITIONS: ClassVar[list] = [
-        ["start", "idle", "locating"],
-        ["located", "locating", "moving"],
-        ["not_found", "locating", "returning"],
-        ["arrived", "moving", "settling"],
-        ["settled", "settling", "capturing"],
-        ["captured", "capturing", "moving"],
-        ["finished", "moving", "returning"],
-        ["returned", "returning", "done"],
-        ["recover", "fault", "stopped"],
-    ]
 
     def __init__(self, arm: Arm, config: HandEyeConfig, *, clock: Clock | None = None,
                  log: EventLog | None = None, kin: DofbotKinematics | None = None,

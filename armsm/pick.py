@@ -27,6 +27,7 @@ from typing import Any, ClassVar
 from armsm.core import EventLog, MachineBase
 from armsm.perceive import Observation, TablePerception
 from armsm.plan import PickConfig, Plan, Step, cluster, plan_pick_and_place
+from armsm.tables import PICK
 from calib.locate import Located
 from calib.table import TableCalibration
 from hal.arm import Arm
@@ -94,29 +95,12 @@ class PickAndPlace(MachineBase):
             m.step(frame)
     """
 
-    NAME: ClassVar[str] = "pick"
-    INITIAL: ClassVar[str] = "waiting"
+    # the tables: armsm/tables.py (PICK)
+    NAME: ClassVar[str] = PICK.NAME
+    INITIAL: ClassVar[str] = PICK.INITIAL
+    STATES: ClassVar[list] = PICK.STATES
+    TRANSITIONS: ClassVar[list] = PICK.TRANSITIONS
     RECOVERY_STATE: ClassVar[str] = "homing"
-    STATES: ClassVar[list] = [
-        "waiting", "perceiving", "planning",
-        {"name": "executing", "children": ["move", "grip", "release"], "initial": "move"},
-        "paused", "done", "homing", "fault", "stopped",
-    ]
-    _RUN = ["planning", "executing_move", "executing_grip", "executing_release", "paused"]
-    TRANSITIONS: ClassVar[list] = [
-        ["green", "waiting", "perceiving"],
-        ["red", ["perceiving", "planning"], "waiting"],
-        ["perceived", "perceiving", "planning"],
-        ["nothing", "planning", "done"],
-        ["next_move", _RUN, "executing_move"],
-        ["next_grip", _RUN, "executing_grip"],
-        ["next_release", _RUN, "executing_release"],
-        ["pause", "executing", "paused"],
-        ["finished", "executing", "done"],
-        ["home", ["done", "fault"], "homing"],
-        ["homed", "homing", "waiting"],
-        ["recover", "fault", "homing"],
-    ]
 
     def __init__(self, arm: Arm, table: TableCalibration | None,
                  config: PickMachineConfig | None = None, *, clock: Clock | None = None,

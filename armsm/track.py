@@ -60,6 +60,7 @@ from armsm.grasp import Grasp, GraspTarget, Refusal, locate, locate_at, validate
 from armsm.joints import JointHistory
 from armsm.servo import pixel_error
 from armsm.stillness import ArmMotion, StillnessTracker
+from armsm.tables import TRACK, TRACK_LOOKING
 from armsm.trackconfig import SIM_FOLLOW, TrackConfig, sim_config
 from armsm.visualservo import VisualServo
 from armsm.wristcam import Pose, WristCamera, optical_axis
@@ -78,38 +79,14 @@ class TrackAndGrasp(MachineBase):
             m.step(frame)
     """
 
-    NAME: ClassVar[str] = "track"
-    INITIAL: ClassVar[str] = "idle"
-    RECOVERY_STATE: ClassVar[str] = "returning"
-    STATES: ClassVar[list] = [
-        "idle", "returning", "searching", "tracking", "settling", "validating",
-        {"name": "grasping", "children": ["orient", "approach", "close", "lift"],
-         "initial": "orient"},
-        {"name": "placing", "children": ["carry", "release", "retreat"], "initial": "carry"},
-        "fault", "stopped",
-    ]
+    # the tables: armsm/tables.py (TRACK)
+    NAME: ClassVar[str] = TRACK.NAME
+    INITIAL: ClassVar[str] = TRACK.INITIAL
+    STATES: ClassVar[list] = TRACK.STATES
+    TRANSITIONS: ClassVar[list] = TRACK.TRANSITIONS
     #: the states that follow the tag (and may lose it)
-    LOOKING: ClassVar[list] = ["tracking", "settling", "validating"]
-    TRANSITIONS: ClassVar[list] = [
-        ["start", "idle", "returning"],
-        ["ready", "returning", "searching"],
-        ["rest", "returning", "idle"],
-        ["found", "searching", "tracking"],
-        ["lost", LOOKING, "searching"],
-        ["centred", "tracking", "settling"],
-        ["moved", ["settling", "validating"], "tracking"],
-        ["still", "settling", "validating"],
-        ["refuse", "validating", "tracking"],
-        ["grasp", "validating", "grasping_orient"],
-        ["approach", "grasping_orient", "grasping_approach"],
-        ["grip", "grasping_approach", "grasping_close"],
-        ["lift", "grasping_close", "grasping_lift"],
-        ["carry", "grasping_lift", "placing_carry"],
-        ["release", "placing_carry", "placing_release"],
-        ["retreat", "placing_release", "placing_retreat"],
-        ["placed", "placing_retreat", "returning"],
-        ["recover", "fault", "returning"],
-    ]
+    LOOKING: ClassVar[list] = TRACK_LOOKING
+    RECOVERY_STATE: ClassVar[str] = "returning"
     #: the trigger that follows each motion state once its motion is done
     AFTER_MOTION: ClassVar[dict] = {
         "grasping_orient": "approach", "grasping_approach": "grip", "grasping_close": "lift",

@@ -17,9 +17,9 @@ import click
                    "a PNG needs it unless standard output is a file or pipe.")
 def graph(machine: str, fmt: str, state: str | None, out_path: str | None) -> None:
     """Print the diagram of MACHINE, drawn from its state and transition tables."""
-    from armsm.graph import dot, machine_class, mermaid
+    from armsm.graph import dot, mermaid, table_of
 
-    cls = machine_class(machine)
+    cls = table_of(machine)  # the machine's tables only: no machine, transitions or numpy
     if state is not None and state not in cls.state_names():
         raise click.BadParameter(f"{state!r} is not a state of {machine} "
                                  f"({', '.join(cls.state_names())})", param_hint="--state")

@@ -105,3 +105,19 @@ def test_tables_with_callbacks_go_through_transitions():
     assert m.fire("go")
     assert m.state == "b" and calls == ["b"]
     assert not m.fire("go")
+
+
+def test_every_machine_takes_its_tables_from_armsm_tables():
+    """One declaration per machine (``armsm.tables``), and the class uses that very one."""
+    from armsm.tables import TABLES
+    from armsm.view.preview import Preview
+
+    classes = {cls.NAME: cls for cls in [*MACHINES, Preview]}
+    assert set(classes) == set(TABLES)
+    for name, table in TABLES.items():
+        cls = classes[name]
+        assert cls.STATES is table.STATES and cls.TRANSITIONS is table.TRANSITIONS
+        assert (cls.INITIAL, cls.__name__) == (table.INITIAL, table.CLASS)
+        assert cls.COMMON_TRANSITIONS == table.COMMON_TRANSITIONS
+        assert cls.state_names() == table.state_names()
+

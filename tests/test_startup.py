@@ -32,8 +32,8 @@ print(json.dumps(out))
 """
 
 
-def loaded_after(commands: list[list[str]]) -> list[dict]:
-    done = subprocess.run([sys.executable, "-c", COMMANDS, ",".join(HEAVY), json.dumps(commands)],
+def loaded_after(commands: list[list[str]], heavy: tuple[str, ...] = HEAVY) -> list[dict]:
+    done = subprocess.run([sys.executable, "-c", COMMANDS, ",".join(heavy), json.dumps(commands)],
                           cwd=ROOT, capture_output=True, text=True, timeout=60, check=True)
     return json.loads(done.stdout)
 
@@ -48,13 +48,20 @@ def test_commands_that_track_nothing_load_no_filterpy_scipy_or_opencv():
     assert [s for s in steps if s["code"]] == []
     assert [s for s in steps if s["loaded"]] == []  # not even numpy
 
-    # the DOFBOT's kinematics and the machines' modules (their configuration) need numpy, but
-    # no tracker and no OpenCV
-    steps = loaded_after([["arm", "--hal", "fake://?model=dofbot", "info"], ["graph", "pick"],
-                          ["graph", "track", "--format", "dot"]])
-    assert [s for s in steps if s["code"]] == []
-    assert "stateDiagram" in steps[-2]["output"] and "digraph" in steps[-1]["output"]
-    assert steps[-1]["loaded"] == ["numpy"]
+    # the DOFBOT's kinematics needs numpy, but no tracker and no OpenCV
+    steps = loaded_after([["arm", "--hal", "fake://?model=dofbot", "info"]])
+    assert [s for s in steps if s["code"]] == [] and steps[-1]["loaded"] == ["numpy"]
+
+
+def test_graph_draws_from_the_tables_without_loading_a_machine():
+    """``armsm graph`` reads ``armsm.tables``: no machine module, not transitions, not numpy."""
+    steps = loaded_after([["graph", "pick"], ["graph", "track", "--format", "dot"],
+                          ["graph", "pick", "--state", "executing_move"]],
+                         heavy=(*HEAVY, "transitions", "armsm.core", "armsm.pick",
+                                "armsm.track"))
+    assert [s for s in steps if s["code"]] == [], steps
+    assert "stateDiagram" in steps[1]["output"] and "digraph TrackAndGrasp" in steps[2]["output"]
+    assert [s["loaded"] for s in steps] == [[]] * 4
 
 
 def test_printing_targets_loads_no_tracker(tmp_path):

@@ -16,6 +16,7 @@ from typing import Any, ClassVar
 from armsm.bus import Bus
 from armsm.bus.link import publish_detections
 from armsm.core import EventLog, MachineBase
+from armsm.tables import CAMERA
 from hal.clock import Clock
 
 
@@ -26,10 +27,11 @@ class CameraNode(MachineBase):
     ``table``: a ``calib.table.TableCalibration`` to publish located objects too, or None for
     pixels only. ``frames`` counts the frames published."""
 
-    NAME: ClassVar[str] = "camera"
-    INITIAL: ClassVar[str] = "publishing"
-    STATES: ClassVar[list] = ["publishing", "fault", "stopped"]
-    TRANSITIONS: ClassVar[list] = []
+    # the tables: armsm/tables.py (CAMERA)
+    NAME: ClassVar[str] = CAMERA.NAME
+    INITIAL: ClassVar[str] = CAMERA.INITIAL
+    STATES: ClassVar[list] = CAMERA.STATES
+    TRANSITIONS: ClassVar[list] = CAMERA.TRANSITIONS
 
     def __init__(self, bus: Bus, config: Any, table: Any = None, *,
                  clock: Clock | None = None, log: EventLog | None = None) -> None:

@@ -71,9 +71,9 @@ class View:
 def diagram_of(name: str | None) -> str | None:
     """The SVG diagram of the machine named ``name`` (``MachineBase.NAME``), or None when the
     machine is unknown or Graphviz's dot is not installed."""
-    from armsm.graph import GraphvizMissing, machine_class, render
+    from armsm.graph import GraphvizMissing, render, table_of
 
-    cls = machine_class(name)
+    cls = table_of(name)
     if cls is None:
         return None
     try:

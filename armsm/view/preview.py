@@ -8,6 +8,7 @@ from __future__ import annotations
 from typing import Any, ClassVar
 
 from armsm.core import EventLog, MachineBase
+from armsm.tables import PREVIEW
 from hal.clock import Clock
 
 
@@ -17,10 +18,11 @@ class Preview(MachineBase):
     frame, or None for tags in pixels only. ``frames`` counts the frames seen, ``result`` and
     ``observation`` hold the latest frame's."""
 
-    NAME: ClassVar[str] = "preview"
-    INITIAL: ClassVar[str] = "previewing"
-    STATES: ClassVar[list] = ["previewing", "fault", "stopped"]
-    TRANSITIONS: ClassVar[list] = []
+    # the tables: armsm/tables.py (PREVIEW)
+    NAME: ClassVar[str] = PREVIEW.NAME
+    INITIAL: ClassVar[str] = PREVIEW.INITIAL
+    STATES: ClassVar[list] = PREVIEW.STATES
+    TRANSITIONS: ClassVar[list] = PREVIEW.TRANSITIONS
 
     def __init__(self, config: Any, table: Any = None, *, clock: Clock | None = None,
                  log: EventLog | None = None) -> None:

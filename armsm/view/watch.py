@@ -270,7 +270,7 @@ class CellWatcher(Controls):
 
 
 def _state_names(name: str) -> list[str]:
-    from armsm.graph import machine_class
+    from armsm.graph import table_of
 
-    cls = machine_class(name)
+    cls = table_of(name)
     return cls.state_names() if cls is not None else []
