@@ -120,23 +120,27 @@ TRACK = MachineTable(
     ],
 )
 
+# -- the calibrations: visits of planned poses (armsm.visits.PoseVisits) --------------------------
+#: move to the next pose, let it settle, capture, and again; after the last, return; a fault
+#: ends the calibration (nothing is written)
+VISITS = [
+    ["arrived", "moving", "settling"],
+    ["settled", "settling", "capturing"],
+    ["captured", "capturing", "moving"],
+    ["finished", "moving", "returning"],
+    ["returned", "returning", "done"],
+    ["recover", "fault", "stopped"],
+]
+
 # -- the arm calibrates the camera (armsm.armcal.ArmCalibration) -----------------------------------
 ARMCAL = MachineTable(
     NAME="armcal", CLASS="ArmCalibration",
     INITIAL="idle",
     STATES=["idle", "moving", "settling", "capturing", "returning", "done", "fault", "stopped"],
-    TRANSITIONS=[
-        ["start", "idle", "moving"],
-        ["arrived", "moving", "settling"],
-        ["settled", "settling", "capturing"],
-        ["captured", "capturing", "moving"],
-        ["finished", "moving", "returning"],
-        ["returned", "returning", "done"],
-        ["recover", "fault", "stopped"],
-    ],
+    TRANSITIONS=[["start", "idle", "moving"], *VISITS],
 )
 
-# -- the wrist camera's hand-eye calibration (armsm.handeye.HandEyeCalibration)
+# -- the wrist camera's hand-eye calibration (armsm.handeye.HandEyeCalibration) --------------------
 HANDEYE = MachineTable(
     NAME="handeye", CLASS="HandEyeCalibration",
     INITIAL="idle",
@@ -146,12 +150,7 @@ HANDEYE = MachineTable(
         ["start", "idle", "locating"],
         ["located", "locating", "moving"],
         ["not_found", "locating", "returning"],
-        ["arrived", "moving", "settling"],
-        ["settled", "settling", "capturing"],
-        ["captured", "capturing", "moving"],
-        ["finished", "moving", "returning"],
-        ["returned", "returning", "done"],
-        ["recover", "fault", "stopped"],
+        *VISITS,
     ],
 )
 

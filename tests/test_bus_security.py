@@ -380,19 +380,27 @@ def test_strangers_and_a_camera_cannot_turn_the_cell_green_and_the_carrier_can(c
         assert roles == {"camera"}  # the camera's "carrier" token was dropped too
         assert plain == other_ca == {"topics": [], "roles": []}
         assert "state" in camera["topics"] and camera["roles"] == ["arm"]
-        carrier = sender(uri, "carrier", 8.0, stop=False)
-        procs.append(carrier)
-        end = time.monotonic() + 8.0
-        while not m.log.reasons("green") and time.monotonic() < end:
-            link.pump(0.05)
-        assert m.log.reasons("green") == ["semaphore green"], m.state
-        assert link.green_role == "carrier"
+        turned_green_by_the_carrier(m, link, procs, uri)
     finally:
-        for p in procs:
-            if p.poll() is None:
-                p.kill()
-            p.communicate(timeout=10)
+        stop_all(procs)
         link.bus.close()
+
+
+def turned_green_by_the_carrier(m, link, procs: list, uri: str) -> None:
+    """A process with the cell's carrier certificate (``uri``) turns the arm's machine green."""
+    procs.append(sender(uri, "carrier", 8.0, stop=False))
+    end = time.monotonic() + 8.0
+    while not m.log.reasons("green") and time.monotonic() < end:
+        link.pump(0.05)
+    assert m.log.reasons("green") == ["semaphore green"], m.state
+    assert link.green_role == "carrier"
+
+
+def stop_all(procs: list) -> None:
+    for p in procs:
+        if p.poll() is None:
+            p.kill()
+        p.communicate(timeout=10)
 
 
 @needs_zenoh
@@ -460,17 +468,9 @@ def test_a_router_with_credentials_passes_on_only_what_each_certificate_may_send
             out, err = stranger.communicate(timeout=30)
             assert stranger.returncode != 0 and not out.strip(), (out, err[-1000:])
             assert "no zenoh router answered" in err, err[-1000:]
-        procs.append(sender(f"{client}&tls={cell_dir}", "carrier", 8.0, stop=False))
-        end = time.monotonic() + 8.0
-        while not m.log.reasons("green") and time.monotonic() < end:
-            link.pump(0.05)
-        assert m.log.reasons("green") == ["semaphore green"], m.state
-        assert link.green_role == "carrier"
+        turned_green_by_the_carrier(m, link, procs, f"{client}&tls={cell_dir}")
     finally:
-        for p in procs:
-            if p.poll() is None:
-                p.kill()
-            p.communicate(timeout=10)
+        stop_all(procs)
         if link is not None:
             link.bus.close()
 
