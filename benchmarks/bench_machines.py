@@ -4,10 +4,12 @@
 
 (1) Machine overhead per frame: ``PickAndPlace.step`` while executing (no vision in that
 state; the fake arm answers in memory), beside the cost of a perceiving step (tag + brick vision
-at 640x480, decimate 1). (3) On random simulated tables (the bundled seed layout, one red, one
-white and one black brick at random places and yaws, not touching each other or the tags): the
-share of bricks that end within 3 mm of their drop tag's centre, and the cycle time per brick
-(virtual seconds from the first motion to the last release, divided by the bricks placed)
+at 640x480, decimate 1), medians of one pick cycle per run, range over ``--runs`` runs; and the
+tag detector alone on those perceiving frames' images (decimate 1, ``quad_sigma`` 0 against the
+machine's 0.8, interleaved per image). (3) On random simulated tables (the bundled seed layout,
+one red, one white and one black brick at random places and yaws, not touching each other or the
+tags): the share of bricks that end within 3 mm of their drop tag's centre, and the cycle time
+per brick (virtual seconds from the first motion to the last release, divided by the bricks placed)
 compared with a fixed-sleep sequence like the seed's, whose sleeps must cover the slowest motion
 of each kind seen in all the scenes. (2) The executing frames that fire a transition (a motion
 done, the next one started) against the quiet ones, median and p99, beside the way they ran
@@ -32,6 +34,7 @@ from armsm.pick import PickAndPlace  # noqa: E402
 from armsm.run import run as run_loop  # noqa: E402
 from armsm.sim import BUNDLED_SCENE, calibrate_world  # noqa: E402
 from hal.simworld import world_from_file  # noqa: E402
+from vision.detect import DetectorConfig, TagDetector  # noqa: E402
 from vision.render import Brick  # noqa: E402
 
 DROP = {"red": 3, "black": 2, "white": 1}
@@ -53,7 +56,7 @@ def random_world(seed: int):
     return world
 
 
-def run(world, timer: dict | None = None):
+def run(world, timer: dict | None = None, images: list | None = None):
     table = calibrate_world(world)
     m = PickAndPlace(world.arm, table, clock=world.clock)
     durations: dict[str, list[float]] = {"move": [], "grip": [], "release": []}
@@ -73,7 +76,9 @@ def run(world, timer: dict | None = None):
         while m.steps < 20000:
             frame = world.camera.read()
             if m.state == "perceiving":
-                _ = frame.image  # render outside the timed step: time the vision only
+                image = frame.image  # render outside the timed step: time the vision only
+                if images is not None:
+                    images.append(image)
             t0 = time.perf_counter()
             m.step(frame)
             timer.setdefault(m.state.split("_")[0], []).append(time.perf_counter() - t0)
@@ -126,16 +131,42 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenes", type=int, default=100)
     ap.add_argument("--runs", type=int, default=5,
-                    help="interleaved runs of the transition-frame figure (2)")
+                    help="runs of the per-frame figure (1), interleaved runs of figure (2)")
     args = ap.parse_args()
 
-    timer: dict[str, list[float]] = {}
-    run(world_from_file(BUNDLED_SCENE), timer)
-    print("(1) per-frame cost of PickAndPlace.step (median over the frames of one run):")
+    medians: dict[str, list[float]] = {}
+    frames: dict[str, int] = {}
+    images: list = []
+    for r in range(args.runs):
+        timer: dict[str, list[float]] = {}
+        run(world_from_file(BUNDLED_SCENE), timer, images if r == 0 else None)
+        for state, v in timer.items():
+            medians.setdefault(state, []).append(statistics.median(v))
+            frames[state] = len(v)
+    print(f"(1) per-frame cost of PickAndPlace.step (median over the frames of one run, "
+          f"range over {args.runs} runs):")
     for state in ("executing", "perceiving", "waiting"):
-        if state in timer:
-            print(f"  {state:11s} {statistics.median(timer[state]) * 1e3:8.3f} ms "
-                  f"({len(timer[state])} frames)")
+        if state in medians:
+            v = sorted(medians[state])
+            print(f"  {state:11s} {v[0] * 1e3:8.3f} - {v[-1] * 1e3:8.3f} ms "
+                  f"({frames[state]} frames a run)")
+    detectors = {s: TagDetector(DetectorConfig(quad_decimate=1.0, quad_sigma=s))
+                 for s in (0.0, 0.8)}
+    det: dict[float, list[float]] = {0.0: [], 0.8: []}
+    for r in range(args.runs):
+        times: dict[float, list[float]] = {0.0: [], 0.8: []}
+        for i, image in enumerate(images):
+            for s in (0.0, 0.8) if (r + i) % 2 == 0 else (0.8, 0.0):
+                t0 = time.perf_counter()
+                detectors[s].detect(image)
+                times[s].append(time.perf_counter() - t0)
+        for s in det:
+            det[s].append(statistics.median(times[s]))
+    print(f"  tag detector alone on the {len(images)} perceiving images (640x480, decimate 1), "
+          f"median per run, range over {args.runs} runs:")
+    for s in (0.0, 0.8):
+        v = sorted(det[s])
+        print(f"    quad_sigma {s:.1f}  {v[0] * 1e3:8.1f} - {v[-1] * 1e3:8.1f} ms")
 
     runs: dict[str, list[tuple[float, float, float]]] = {"now": [], "before": []}
     for r in range(args.runs):
