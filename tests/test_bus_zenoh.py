@@ -389,10 +389,10 @@ def _seed_scenario(orders, table: Path) -> list[str]:
             role = order[step]
             # the echo (a watcher: idle priority, it may lag while the cell is busy) to a file
             out = open(folder / f"echo{k}.jsonl", "w") if role == "echo" else subprocess.PIPE  # noqa: SIM115
-            # nice 10: 32 processes at once yield to the rest of the suite (its timeouts)
+            # nice 19: 32 processes at once yield to the rest of the suite (its timeouts)
             started[role] = subprocess.Popen(
                 [sys.executable, "-m", "cli.main", *args(role, uri)], cwd=ROOT,
-                stdout=out, stderr=subprocess.PIPE, text=True, preexec_fn=lambda: os.nice(10),
+                stdout=out, stderr=subprocess.PIPE, text=True, preexec_fn=lambda: os.nice(19),
                 env={**os.environ, "PYTHONPATH": str(ROOT)})
             if role == "echo":
                 out.close()
