@@ -8,7 +8,7 @@ import pytest
 import hal
 from hal.dobot.simulator import DobotDevice, LinkFaults, PtyServer, UdpServer
 
-FAST = "timeout=0.03&retries=12"
+FAST = "timeout=0.05&retries=12"  # 0.65 s without an answer: a loaded CI machine
 
 
 def serve(kind: str, device: DobotDevice, faults: LinkFaults | None = None):

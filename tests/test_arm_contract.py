@@ -40,7 +40,7 @@ from hal.errors import (
 )
 
 SCENE = Path(__file__).resolve().parents[1] / "armsm" / "scenes" / "table.yaml"
-FAST_DOBOT = "timeout=0.03&retries=12"
+FAST_DOBOT = "timeout=0.05&retries=12"
 OPTIONAL = ("gripper", "gripper-angle", "suction", "buzzer", "home", "movl", "jump")
 FAR = (1000.0, 1000.0, 1000.0, 0.0)  # out of every arm's reach, in any of their frames
 

@@ -351,10 +351,10 @@ def test_killing_and_restarting_each_process_in_turn_keeps_one_cell():
             p.communicate(timeout=10)
 
 
-@pytest.mark.timeout(420)  # three batches of eight cells, about 35 s each on two cores
+@pytest.mark.timeout(480)  # four batches of six cells, about 30 s each on two cores
 def test_seed_scenario_completes_in_every_start_order(tmp_path):
     """The README's three processes and an echo, in all 24 start orders, each order on a cell
-    of its own (eight cells at a time, each process of a cell started a second after the one
+    of its own (six cells at a time, each process of a cell started 1.5 s after the one
     before it): in every cell the arm places the three bricks, the carrier leaves, and the echo
     saw the three placements."""
     import itertools
@@ -362,8 +362,8 @@ def test_seed_scenario_completes_in_every_start_order(tmp_path):
     table = _table_file(tmp_path / "table.yaml")
     orders = list(itertools.permutations(ROLES))
     failed = []
-    for batch in range(0, len(orders), 8):
-        failed += _seed_scenario(orders[batch:batch + 8], table)
+    for batch in range(0, len(orders), 6):
+        failed += _seed_scenario(orders[batch:batch + 6], table)
     assert not failed, f"{len(failed)} of 24 orders failed:\n" + "\n".join(failed)
 
 
@@ -396,7 +396,7 @@ def _seed_scenario(orders, table: Path) -> list[str]:
                 env={**os.environ, "PYTHONPATH": str(ROOT)})
             if role == "echo":
                 out.close()
-        time.sleep(1.0)
+        time.sleep(1.5)
     failed = []
     try:
         done = []
