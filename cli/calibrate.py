@@ -447,19 +447,25 @@ def parse_grid(text: str) -> tuple[int, int]:
     return int(m.group(1)), int(m.group(2))
 
 
+def _visits(items, residual) -> None:
+    """One report line per pose or view of a calibration: tag not seen, or ``residual(item)``
+    and whether it was left out as an outlier."""
+    for v in items:
+        click.echo(f"  {v.name}: " + ("tag not seen" if not v.seen else residual(v) + (
+            "" if v.inlier else "  (outlier, left out)")))
+
+
+def _named(names: list[str]) -> str:
+    """`` (a, b)`` after a count, or nothing for none."""
+    return f" ({', '.join(names)})" if names else ""
+
+
 def _report_arm(res) -> None:
     """The arm calibration's report on stdout: every pose, the camera, the tag, the table."""
-    for p in res.poses:
-        if not p.seen:
-            click.echo(f"  {p.name}: tag not seen")
-        else:
-            click.echo(f"  {p.name}: {p.residual_mm:.3f} mm  {p.residual_px:.3f} px"
-                       + ("" if p.inlier else "  (outlier, left out)"))
+    _visits(res.poses, lambda p: f"{p.residual_mm:.3f} mm  {p.residual_px:.3f} px")
     kept = len(res.kept)
-    click.echo(f"poses: {kept} kept, {len(res.outliers)} outliers"
-               f"{' (' + ', '.join(res.outliers) + ')' if res.outliers else ''}, "
-               f"{len(res.not_seen)} without the tag"
-               f"{' (' + ', '.join(res.not_seen) + ')' if res.not_seen else ''}; residual rms "
+    click.echo(f"poses: {kept} kept, {len(res.outliers)} outliers{_named(res.outliers)}, "
+               f"{len(res.not_seen)} without the tag{_named(res.not_seen)}; residual rms "
                f"{res.rms_mm:.3f} mm, max {res.max_mm:.3f} mm, rms {res.rms_px:.3f} px")
     cal, off = res.calibration, res.camera.offset
     t = cal.t_wc
@@ -583,14 +589,8 @@ def hand_eye(hal_uri: str | None, camera_uri: str | None, intrinsics_path: str |
 
 def _report_hand_eye(res) -> None:
     """The hand-eye calibration's report on stdout: every view, the fit, the transform."""
-    for v in res.views:
-        if not v.seen:
-            click.echo(f"  {v.name}: tag not seen")
-        else:
-            click.echo(f"  {v.name}: {v.rms_px:.3f} px rms ({v.rms_mm:.3f} mm at the tag)"
-                       + ("" if v.inlier else "  (outlier, left out)"))
-    click.echo(f"views: {len(res.kept)} kept, {len(res.outliers)} outliers"
-               f"{' (' + ', '.join(res.outliers) + ')' if res.outliers else ''}, "
+    _visits(res.views, lambda v: f"{v.rms_px:.3f} px rms ({v.rms_mm:.3f} mm at the tag)")
+    click.echo(f"views: {len(res.kept)} kept, {len(res.outliers)} outliers{_named(res.outliers)}, "
                f"{len(res.not_seen)} without the tag; residual rms {res.rms_px:.3f} px, max "
                f"{res.max_px:.3f} px, rms {res.rms_mm:.3f} mm; rotations "
                f"{res.spread_deg[0]:.1f} and {res.spread_deg[1]:.1f} deg about two axes")
