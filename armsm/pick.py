@@ -199,12 +199,6 @@ class PickAndPlace(MachineBase):
                       bricks=len(self._bricks), tags=sorted(self._tags))
 
     @property
-    def stale_s(self) -> float:
-        """While perceiving: the age (s) of the last observation refused as stale since the last
-        fresh one (0: none)."""
-        return self._stale if self.state == "perceiving" else 0.0
-
-    @property
     def perceiving_why(self) -> str:
         """While perceiving, why it does not get on (in words; "" when it does): the
         observations are stale, or none came for longer than ``max_observation_age_s``. The

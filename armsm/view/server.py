@@ -78,6 +78,7 @@ class ViewServer:
         self.frames_encoded = 0  #: frames drawn and encoded so far (for tests and benchmarks)
         self._woken_for = -1  # model.events_total when the pages were last woken for events
         self._poller: asyncio.Task | None = None
+        self._watched: asyncio.Event | None = None
         model.listen(self._changed)
 
     # -- life ------------------------------------------------------------------------------------
@@ -141,6 +142,7 @@ class ViewServer:
             ready.set()
             return
         self._jpeg_lock = asyncio.Lock()
+        self._watched = asyncio.Event()  # set while a page is open (``_poll``)
         self._loop = loop
         self._poller = loop.create_task(self._poll())  # cancelled with the loop's tasks
         ready.set()
@@ -193,15 +195,16 @@ class ViewServer:
 
     async def _poll(self) -> None:
         """While a page watches: every status period, wake the pages when the model changed
-        (version or frame) since the last look."""
+        (version or frame) since the last look. With no page open it sleeps until one comes."""
         seen = (-1, -1)
         while True:
+            if not self._clients:
+                await self._watched.wait()
             await asyncio.sleep(self.status_period_s)
-            if self._clients:
-                now = (self.model.version, self.model.frame_seq)
-                if now != seen:
-                    seen = now
-                    self._wake()
+            now = (self.model.version, self.model.frame_seq)
+            if now != seen:
+                seen = now
+                self._wake()
 
     # -- handlers --------------------------------------------------------------------------------
     async def _index(self, request: Any) -> Any:
@@ -255,6 +258,7 @@ class ViewServer:
         changed = asyncio.Event()
         page = _Page()
         self._clients.add(changed)
+        self._watched.set()
         self._sockets.add(ws)
         self.model.viewers += 1
         sender = asyncio.create_task(self._push(ws, changed, page))
@@ -271,6 +275,8 @@ class ViewServer:
         finally:
             sender.cancel()
             self._clients.discard(changed)
+            if not self._clients:
+                self._watched.clear()
             self._sockets.discard(ws)
             self._sent.pop(id(ws), None)
             self.model.viewers -= 1
