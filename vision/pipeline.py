@@ -60,7 +60,7 @@ import numpy as np
 
 from vision.depth import DepthReading, depth_at
 from vision.detect import DetectorConfig, TagDetection, TagDetector, camera_tuple
-from vision.tracks import TagTrack, TagTracker, TrackerConfig
+from vision.tracks import TagTrack, TagTracker, TrackerConfig, largest_std
 
 Window = tuple[int, int, int, int]
 _DEPTH_DTYPES = (np.dtype(np.uint16), np.dtype(np.float32), np.dtype(np.float64))
@@ -211,8 +211,7 @@ class VisionResult:
 
 
 def _largest_sigma(p2: np.ndarray) -> float:
-    a, d, b = float(p2[0, 0]), float(p2[1, 1]), 0.5 * float(p2[0, 1] + p2[1, 0])
-    return math.sqrt(max(0.5 * (a + d) + math.hypot(0.5 * (a - d), b), 0.0))
+    return largest_std(float(p2[0, 0]), 0.5 * float(p2[0, 1] + p2[1, 0]), float(p2[1, 1]))
 
 
 def _union_area(boxes: list[Window], w: int, h: int) -> int:

@@ -205,8 +205,7 @@ class TagTrack:
         """
         p = self._kf.P
         a, d, b = float(p[2, 2]), float(p[3, 3]), 0.5 * float(p[2, 3] + p[3, 2])
-        largest = 0.5 * (a + d) + math.hypot(0.5 * (a - d), b)  # eigenvalue of [[a, b], [b, d]]
-        return math.sqrt(max(largest, 0.0))
+        return largest_std(a, b, d)
 
     @property
     def confirmed(self) -> bool:
@@ -264,8 +263,7 @@ class TagTrack:
         d = p[1][1] + dt * (p[1][3] + p[3][1]) + dt * dt * p[3][3] + qa
         b = 0.5 * (p[0][1] + p[1][0] + dt * (p[0][3] + p[2][1] + p[1][2] + p[3][0])) \
             + dt * dt * 0.5 * (p[2][3] + p[3][2])
-        largest = 0.5 * (a + d) + math.hypot(0.5 * (a - d), b)
-        return u + dt * du, v + dt * dv, math.sqrt(max(largest, 0.0)), math.hypot(du, dv)
+        return u + dt * du, v + dt * dv, largest_std(a, b, d), math.hypot(du, dv)
 
     def __repr__(self) -> str:
         u, v = self.center
@@ -301,6 +299,12 @@ class TagTrack:
     def _end(self, reason: str) -> None:
         self.alive = False
         self.end_reason = reason
+
+
+def largest_std(a: float, b: float, d: float) -> float:
+    """sqrt of the largest eigenvalue of the symmetric 2 x 2 covariance [[a, b], [b, d]] (units
+    of its square roots): the largest std in any direction."""
+    return math.sqrt(max(0.5 * (a + d) + math.hypot(0.5 * (a - d), b), 0.0))
 
 
 def _check_time(t: float) -> float:
