@@ -130,7 +130,7 @@ def one_run(way: str, speed: float) -> dict:
 
     machine.semaphore("green")
     wall = time.monotonic()
-    result = run(machine, camera, until="cycle", speed=speed, on_step=on_step)
+    result = run(machine, camera, until="cycle", speed=speed, on_step=on_step, max_time=120.0)
     wall = time.monotonic() - wall
     time.sleep(0.3)
     out = {"ok": result.ok, "per_frame_ms": 1000 * statistics.median(costs),

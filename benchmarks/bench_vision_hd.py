@@ -5,7 +5,7 @@ the per-tag cost outside detection.
 
     python benchmarks/bench_vision_hd.py [--frames 20] [--runs 2] [--noise 1.5]
                                          [--sizes 1280x720,1920x1080] [--tags 1,5,20,50]
-                                         [--threads 1] [--variants off,roi,cand,sigma]
+                                         [--threads 1] [--variants off,roi,mask,cand,sigma]
 
 Frames are rendered once up front (``vision.render``, supersample 1, image noise ``--noise`` grey
 levels, a 16-bit depth image with 1 % holes); only the ``VisionStep.step`` calls are timed. The
@@ -15,7 +15,8 @@ bench_vision.py (f = 0.9375 * width px: 2.0 px/mm at 1280 wide, 3.0 at 1920); 20
 60 px) on a grid, each on its own 15 mm circle at 60 mm/s (phase by id), turning 20 deg/s.
 
 Variants: ``off`` = ROI tracking off (every frame a full pass; its detections are the reference
-"full-frame detection"); ``roi`` = the defaults (ROI tracking, mask method); ``cand`` = ROI on with
+"full-frame detection"); ``roi`` = the defaults (ROI tracking, crop method); ``mask`` = ROI on with
+the mask method (bit-identical to full frames); ``cand`` = ROI on with
 ``DetectorConfig(candidates="aruco")`` (full passes search around OpenCV's candidate quads);
 ``sigma`` = ROI on with ``quad_sigma=0.8`` (quads found on a blurred image, edges refined on the
 original); ``cand_off``, ``sigma_off``: the same with ROI off; ``off_t2``, ``roi_t2``, ``sigma_t2``:
@@ -83,7 +84,7 @@ def render_frames(size: tuple[int, int], n_tags: int, n: int, noise: float, seed
     return out
 
 
-VARIANTS = ("off", "roi", "cand", "sigma", "cand_off", "sigma_off", "off_t2", "roi_t2",
+VARIANTS = ("off", "roi", "mask", "cand", "sigma", "cand_off", "sigma_off", "off_t2", "roi_t2",
             "sigma_t2")
 
 
@@ -96,6 +97,8 @@ def variant_config(name: str, threads: int) -> VisionConfig:
         det = replace(det, candidates="aruco")
     if name.startswith("sigma"):
         det = replace(det, quad_sigma=SIGMA)
+    if name == "mask":
+        return VisionConfig(detector=det, roi_method="mask")
     return VisionConfig(detector=det, roi_tracking=not name.endswith("off"))
 
 
@@ -158,7 +161,7 @@ def main() -> None:
     ap.add_argument("--sizes", default="1280x720,1920x1080")
     ap.add_argument("--tags", default="1,5,20,50", help="tag counts")
     ap.add_argument("--threads", type=int, default=1, help="detector threads")
-    ap.add_argument("--variants", default="off,roi,cand,sigma")
+    ap.add_argument("--variants", default="off,roi,mask,cand,sigma")
     args = ap.parse_args()
     sizes = [tuple(int(v) for v in s.lower().split("x")) for s in args.sizes.split(",")]
     counts = [int(v) for v in args.tags.split(",")]

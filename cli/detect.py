@@ -75,6 +75,10 @@ def _text_line(det: TagDetection) -> str:
               help="quad_sigma blur, px.")
 @click.option("--sharpening", type=Finite(min=0.0), default=0.25, show_default=True,
               help="decode_sharpening.")
+@click.option("--min-white-black-diff", "white_black", type=click.IntRange(0, 255), default=10,
+              show_default=True, metavar="GREY",
+              help="Leave out regions whose grey range is below this (the library's 5 is "
+                   "slower on noisy images).")
 @click.option("--no-refine-edges", is_flag=True, help="Do not snap edges to image gradients.")
 @click.option("--camera", "camera_file", type=str, default=None, metavar="FILE",
               help="ROS camera_calibration YAML (intrinsics) for a pose; needs --tag-size.")
@@ -84,7 +88,7 @@ def _text_line(det: TagDetection) -> str:
               help="Also draw the tags found (outline, corners 0 and 1, id) on the image "
                    "(one IMAGE).")
 def detect(images: tuple[str, ...], as_json: bool, family: str, decimate: float, sigma: float,
-           sharpening: float, no_refine_edges: bool, camera_file: str | None,
+           sharpening: float, white_black: int, no_refine_edges: bool, camera_file: str | None,
            tag_size_mm: float | None, overlay_path: str | None) -> None:
     """Detect AprilTags in IMAGE files (pixels: OpenCV pixel-centre convention; pose: mm)."""
     import numpy as np
@@ -112,6 +116,7 @@ def detect(images: tuple[str, ...], as_json: bool, family: str, decimate: float,
     detector = TagDetector(DetectorConfig(
         family=family, quad_decimate=decimate, quad_sigma=sigma,
         refine_edges=not no_refine_edges, decode_sharpening=sharpening,
+        min_white_black_diff=white_black,
     ))
     results = []
     for path in images:

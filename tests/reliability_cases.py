@@ -345,6 +345,7 @@ NUMERIC = [
     (["detect", "IMAGE"], "--decimate", [], ["0"]),
     (["detect", "IMAGE"], "--sigma", [], ["-1"]),
     (["detect", "IMAGE"], "--sharpening", [], ["-1"]),
+    (["detect", "IMAGE"], "--min-white-black-diff", [], ["-1", "256", "1.5"]),
     (["detect", "IMAGE", "--camera", "CAMERA"], "--tag-size", [], ["0", "-30"]),
     (["pick"], "--fps", [], ["0", "1e6"]),
     (["pick"], "--max-time", [], ["0", "-1"]),

@@ -403,6 +403,46 @@ def test_decode_sharpening_really_set():
     assert det._native.det.tag_detector_ptr.contents.decode_sharpening == 0.25
 
 
+def test_min_white_black_diff_reaches_the_library():
+    """The setting is written into the C detector's quad threshold parameters: at 255 (no
+    region's grey range is that large) nothing is found; at 5 (the library's) and at 10 (ours) a
+    noisy tag is found with the same corners."""
+    rng = np.random.default_rng(3)
+    tag = np.pad(render_tag(7, 8, 3), 60, constant_values=255).astype(float)
+    image = np.clip(tag * 0.7 + 40 + rng.normal(0, 1.5, tag.shape), 0, 255).astype(np.uint8)
+    found = {wb: TagDetector(quad_decimate=1.0, min_white_black_diff=wb).detect(image)
+             for wb in (5, 10, 255)}
+    assert [d.id for d in found[5]] == [d.id for d in found[10]] == [7]
+    assert np.allclose(found[5][0].corners_array(), found[10][0].corners_array(), atol=1e-9)
+    assert found[255] == []
+    assert DetectorConfig().min_white_black_diff == 10
+    for bad in (-1, 1.5, True, "10"):
+        with pytest.raises(ValueError, match="min_white_black_diff"):
+            DetectorConfig(min_white_black_diff=bad)
+
+
+@needs_realdata
+@pytest.mark.parametrize("decimate", [1.0, 2.0])
+def test_min_white_black_diff_10_finds_what_5_finds_on_real_photos(decimate):
+    """Every real photo with tags: the default 10 finds the tags the library's 5 finds, with the
+    same corners (benchmarks/bench_detect_real.py prints the counts and times)."""
+    paths = ([VISP_DIR / "AprilTag.png", BENCH_DIR / "tag36_11_640x480.png",
+              JULIA_DIR / "tagtest.jpg"] + sorted(AR_DIR.glob("*.jpg"))
+             + sorted(DUCK_DIR.glob("test_image_multiple_*.png")))
+    five = TagDetector(quad_decimate=decimate, min_white_black_diff=5)
+    ten = TagDetector(quad_decimate=decimate)
+    total = 0
+    for path in paths:
+        image = gray(path)
+        a = sorted(five.detect(image), key=lambda d: (d.id, d.center))
+        b = sorted(ten.detect(image), key=lambda d: (d.id, d.center))
+        assert [d.id for d in a] == [d.id for d in b], path.name
+        for x, y in zip(a, b, strict=True):
+            assert np.abs(x.corners_array() - y.corners_array()).max() < 1e-6, path.name
+        total += len(a)
+    assert total > 60
+
+
 def test_other_families():
     assert TagDetector(family="tag16h5").settings.family == "tag16h5"
     image = np.pad(render_tag(2, 8, 2), 30, constant_values=255)

@@ -234,14 +234,14 @@ def roi_vs_full():
     frames = render_sequence(_roi_scene_at, 60, noise=1.5, seed=6, camera=cam)
     frames = frames[:45] + frames[48:]  # 3 dropped frames: one dt of 0.133 s
     full = run(frames, VisionConfig(roi_tracking=False))
-    crop = run(frames, VisionConfig(roi_method="crop"))
-    mask = run(frames, VisionConfig(roi_method="mask"))  # the default
+    crop = run(frames, VisionConfig(roi_method="crop"))  # the default
+    mask = run(frames, VisionConfig(roi_method="mask"))
     return frames, full, crop, mask
 
 
 @pytest.mark.slow
 def test_roi_mask_method_is_bit_identical_to_full_frame(roi_vs_full):
-    """The default method: the same detections, float for float, hence the same tracks."""
+    """The mask method: the same detections, float for float, hence the same tracks."""
     _, full, _, mask = roi_vs_full
     for a, b in zip(full, mask, strict=True):
         assert a.detections == b.detections  # every field

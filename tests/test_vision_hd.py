@@ -58,7 +58,9 @@ def _same(a, b):
 
 
 def test_roi_step_finds_exactly_the_full_frame_detections(two_tags):
-    off, roi = VisionStep(VisionConfig(roi_tracking=False)), VisionStep(VisionConfig())
+    """The mask method: float for float (the default crop method: tests/test_pipeline.py)."""
+    off = VisionStep(VisionConfig(roi_tracking=False))
+    roi = VisionStep(VisionConfig(roi_method="mask"))
     reasons = []
     for t, img, _, _ in two_tags:
         a, b = off.step(img, t), roi.step(img, t)
@@ -74,7 +76,7 @@ def test_crowded_view_falls_back_before_merging_windows(crowded, monkeypatch):
     def refuse(_):
         raise AssertionError("windows merged although they cover most of the image")
 
-    step = VisionStep(VisionConfig(roi_max_area_fraction=0.5))
+    step = VisionStep(VisionConfig(roi_max_area_fraction=0.5, roi_method="mask"))
     full = VisionStep(VisionConfig(roi_tracking=False))
     monkeypatch.setattr(pipeline, "merge_windows", refuse)
     reasons = []
@@ -87,7 +89,7 @@ def test_crowded_view_falls_back_before_merging_windows(crowded, monkeypatch):
 
 
 def test_crowded_view_with_a_large_area_limit_searches_merged_windows(crowded):
-    step = VisionStep(VisionConfig(roi_max_area_fraction=1.0))
+    step = VisionStep(VisionConfig(roi_max_area_fraction=1.0, roi_method="mask"))
     full = VisionStep(VisionConfig(roi_tracking=False))
     for t, img, _, _ in crowded:
         res = step.step(img, t)

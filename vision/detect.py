@@ -55,8 +55,19 @@ class DetectorConfig:
     resolution: slower, finds smaller tags); ``quad_sigma``: Gaussian blur (px) of that image;
     ``refine_edges``: snap edges to full-resolution gradients; ``decode_sharpening``: sharpening of
     the sampled bits (really applied, unlike the binding's int truncation); ``threads``: worker
-    threads; ``min_decision_margin``: detections with a smaller decision margin (a 0..255 grey
-    level difference) are dropped.
+    threads; ``min_white_black_diff``: the library's threshold step leaves a region out when the
+    brightest and darkest pixels around it differ by less than this (grey levels, 0..255; the
+    library's own default is 5); ``min_decision_margin``: detections with a smaller decision margin
+    (a 0..255 grey level difference) are dropped.
+
+    ``min_white_black_diff`` is 10 here, not the library's 5: with sensor noise of 1.5 grey levels
+    the grey range of a flat 12 x 12 px neighbourhood is about 7, so at 5 every flat area of the
+    image is thresholded into noise speckle that the quad search must then sort out; at 10 it is
+    skipped. Measured (benchmarks/bench_detect_real.py): on every real photo of
+    ``shared/realdata`` 10 finds the same tags with the same corners as 5, at decimate 1 and 2; on
+    rendered 1280 x 720 and 1920 x 1080 frames with noise 1.5, full passes are 4-11x faster with
+    the same detections (benchmarks/bench_vision_hd.py). A tag's own black-white contrast is
+    tens of grey levels even in dim light.
 
     ``candidates``: how a whole image is searched. ``"none"`` (default): one library pass.
     ``"aruco"``: OpenCV's ``ArucoDetector`` (``DICT_APRILTAG_36h11``, one adaptive-threshold window
@@ -74,6 +85,7 @@ class DetectorConfig:
     refine_edges: bool = True
     decode_sharpening: float = 0.25
     threads: int = 1
+    min_white_black_diff: int = 10
     min_decision_margin: float = 10.0
     candidates: str = "none"
     candidate_decimate: int = 2
@@ -85,7 +97,8 @@ class DetectorConfig:
         if self.candidates == "aruco" and self.family != "tag36h11":
             raise ValueError(f"candidates='aruco' needs family 'tag36h11' (OpenCV's "
                              f"DICT_APRILTAG_36h11), got {self.family!r}")
-        for name, least in (("candidate_decimate", 1), ("candidate_window_px", 3)):
+        for name, least in (("candidate_decimate", 1), ("candidate_window_px", 3),
+                            ("min_white_black_diff", 0)):
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < least:
                 raise ValueError(f"bad detector setting {name}={value!r} (an integer >= {least})")
@@ -114,6 +127,7 @@ class DetectorConfig:
             bool(self.refine_edges),
             float(self.decode_sharpening),
             int(self.threads),
+            int(self.min_white_black_diff),
         )
 
     def _big_enough(self, height: int, width: int) -> bool:
@@ -175,6 +189,48 @@ class TagDetection:
         return np.asarray(self.corners, dtype=float)
 
 
+def _detector_struct() -> type:
+    """ctypes mirror of the head of the C library's ``struct apriltag_detector`` (apriltag.h,
+    3.x) up to and including its ``qtp`` (quad threshold parameters) member, which the binding's
+    own mirror stops short of."""
+    import ctypes
+
+    class QuadThreshParams(ctypes.Structure):
+        _fields_ = [("min_cluster_pixels", ctypes.c_int), ("max_nmaxima", ctypes.c_int),
+                    ("critical_rad", ctypes.c_float), ("cos_critical_rad", ctypes.c_float),
+                    ("max_line_fit_mse", ctypes.c_float), ("min_white_black_diff", ctypes.c_int),
+                    ("deglitch", ctypes.c_int)]
+
+    class DetectorHead(ctypes.Structure):
+        _fields_ = [("nthreads", ctypes.c_int), ("quad_decimate", ctypes.c_float),
+                    ("quad_sigma", ctypes.c_float), ("refine_edges", ctypes.c_int),
+                    ("decode_sharpening", ctypes.c_double), ("debug", ctypes.c_int),
+                    ("qtp", QuadThreshParams)]
+
+    return DetectorHead
+
+
+#: The library's defaults of the quad threshold parameters, as ``apriltag_detector_create`` sets
+#: them: read back before anything is written, they prove the mirror's layout is the library's.
+_QTP_DEFAULTS = {"min_cluster_pixels": 5, "max_nmaxima": 10, "max_line_fit_mse": 10.0,
+                 "min_white_black_diff": 5, "deglitch": 0}
+
+
+def _set_min_white_black_diff(det: Any, value: int) -> None:
+    """Set ``qtp.min_white_black_diff`` of a fresh binding ``Detector``, after checking that the C
+    struct is laid out as mirrored (RuntimeError naming the mismatch otherwise)."""
+    import ctypes
+
+    head = ctypes.cast(det.tag_detector_ptr, ctypes.POINTER(_detector_struct())).contents
+    seen = {k: getattr(head.qtp, k) for k in _QTP_DEFAULTS}
+    if seen != _QTP_DEFAULTS or not math.isclose(head.qtp.cos_critical_rad,
+                                                 math.cos(math.radians(10)), rel_tol=1e-6):
+        raise RuntimeError(f"the AprilTag library's detector struct is not laid out as "
+                           f"vision.detect expects (quad threshold parameters read {seen}); "
+                           f"cannot set min_white_black_diff: use dt-apriltags 3.1.x")
+    head.qtp.min_white_black_diff = int(value)
+
+
 class _Native:
     """One C detector, destroyed in the right order (detector first, then its family)."""
 
@@ -193,6 +249,12 @@ class _Native:
         # The binding stores int(decode_sharpening): 0.25 -> 0. Set the real value.
         det.tag_detector_ptr.contents.decode_sharpening = float(settings.decode_sharpening)
         self.det = det
+        if settings.min_white_black_diff != _QTP_DEFAULTS["min_white_black_diff"]:
+            try:
+                _set_min_white_black_diff(det, settings.min_white_black_diff)
+            except RuntimeError:
+                self.close()
+                raise
 
     def close(self, timeout: float = -1) -> None:
         if not self.lock.acquire(timeout=timeout):

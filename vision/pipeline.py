@@ -23,17 +23,18 @@ covered. Overlapping windows are merged, all are clipped to the image. ``roi_mar
 raised to at least 8 * quad_decimate: the detector's decimation and threshold tiles then see the
 same pixels around the tag as in the full frame. Two ways to search the windows (``roi_method``):
 
-* ``"mask"`` (default): one detector call on a full-size image that is black outside the
-  windows. Same pixel coordinates and image size as the full frame, so every detection is
-  bit-identical to the full-frame one; costs at least the detector's pass over a blank image
-  (~0.8 ms at 640 x 480 here), so it pays only where full detection is expensive (noise,
-  texture: 640 x 480 rendered frames took 13 ms with image noise of 1.5 grey levels, 1.1-1.5 ms
-  with 1; see benchmarks/bench_vision.py).
-* ``"crop"``: one call per window on a crop that starts on the detector's grid
-  (``TagDetector.detect(roi=...)``); cheaper on clean images. The same tags are found, but the C
-  library's float32 quad fitting on crop-relative coordinates rounds differently and now and then
-  picks other edge points: corners then move by up to ~0.15 px, centres by ~0.05 px (measured on
-  rendered tags; most agree to 1e-4 px), a small jump every full-frame pass.
+* ``"crop"`` (default): one call per window on a crop that starts on the detector's grid
+  (``TagDetector.detect(roi=...)``): the cost follows the windows' area. The same tags are found,
+  but the C library's float32 quad fitting on crop-relative coordinates rounds differently and
+  now and then picks other edge points: corners then move by up to ~0.15 px, centres by ~0.05 px
+  (measured on rendered tags; most agree to 1e-4 px), a small jump every full-frame pass, well
+  inside the corners' error against the truth (median ~0.2 px on rendered noisy frames).
+* ``"mask"``: one detector call on a full-size image that is black outside the windows. Same
+  pixel coordinates and image size as the full frame, so every detection is bit-identical to the
+  full-frame one; but it costs at least the detector's pass over a blank full-size image, about
+  as much as a full pass since ``min_white_black_diff`` 10 made full passes over noisy images
+  cheap (benchmarks/bench_vision_hd.py: at 1280 x 720 with 5 tags, 94-98 fps against 108-110
+  with no ROI; the crop method 142-150).
 
 A track whose latest misses were all detections gated out by the tracker (the tag moved other
 than predicted) also gets a window around its latest detected centre. A full-frame pass is made
@@ -43,10 +44,11 @@ undetected in a frame of its current miss streak (it may be outside its window),
 ``full_frame_every`` frames have passed since the last full pass (this is how tags that newly
 enter the view, or come back after their track ended, are found: up to ``full_frame_every - 1``
 frames late), or the merged windows cover more than ``roi_max_area_fraction`` of the image (a
-full pass is about as cheap then). That last test is made as early as it can be: when the
-windows' exact union (before merging, which only grows it) is already over the limit, no merging
-is done; ``merge_windows`` itself groups all overlapping windows at once (numpy), so planning
-costs tens of microseconds per track, not a quadratic Python loop.
+full pass is about as cheap then). That last test is made as
+early as it can be: when the windows' exact union (before merging, which only grows it) is
+already over the limit, no merging is done; ``merge_windows`` itself groups all overlapping
+windows at once (numpy), so planning costs tens of microseconds per track, not a quadratic
+Python loop.
 """
 
 from __future__ import annotations
@@ -100,7 +102,7 @@ class VisionConfig:
     full_frame_every: int = 10
     roi_margin_px: float = 24.0
     roi_margin_sigma: float = 4.0
-    roi_method: str = "mask"
+    roi_method: str = "crop"
     roi_max_area_fraction: float = 0.5
     camera: Any = None
     tag_size_mm: float | None = None
