@@ -57,9 +57,9 @@ class ArmCalConfig:
     settle_s: float = 0.3
     #: frames whose detections are averaged at each pose
     frames_per_pose: int = 1
-    #: the detector (full resolution; the blur makes it fast on noisy images, edges stay sharp)
-    detector: DetectorConfig = field(default_factory=lambda: DetectorConfig(
-        quad_decimate=1.0, quad_sigma=0.8))
+    #: the detector (full resolution, no blur: blur loses small tags on real photos, and
+    #: ``min_white_black_diff`` 10 keeps it fast on noisy images)
+    detector: DetectorConfig = field(default_factory=lambda: DetectorConfig(quad_decimate=1.0))
     #: a motion may take its expected time plus this (s)
     motion_margin_s: float = 10.0
     #: no frame for this long (s) while capturing is a fault

@@ -66,9 +66,9 @@ class HandEyeConfig:
     frames_per_view: int = 2
     #: frames tried at the start posture to find the tag
     locate_frames: int = 10
-    #: the detector (full resolution, slightly blurred: sharp corners on noisy images)
-    detector: DetectorConfig = field(default_factory=lambda: DetectorConfig(
-        quad_decimate=1.0, quad_sigma=0.8))
+    #: the detector (full resolution, no blur: blur loses small tags on real photos, and
+    #: ``min_white_black_diff`` 10 keeps it fast on noisy images)
+    detector: DetectorConfig = field(default_factory=lambda: DetectorConfig(quad_decimate=1.0))
     #: a motion may take its expected time plus this (s)
     motion_margin_s: float = 10.0
     #: no frame for this long (s) while looking is a fault

@@ -44,11 +44,11 @@ class PickMachineConfig:
 
     #: how bricks are picked and placed (drop tags by colour, heights, move modes)
     pick: PickConfig = field(default_factory=PickConfig)
-    #: the per-frame vision step. The detector runs at full resolution with ``quad_sigma`` 0.8:
-    #: on a noisy image (sigma 2 grey levels) that is about 8x faster than no blur, and edge
-    #: refinement still uses the sharp image
+    #: the per-frame vision step. The detector runs at full resolution without blur: with
+    #: ``min_white_black_diff`` 10 it is fast on noisy images too, and blur (``quad_sigma`` 0.8,
+    #: used here before) loses small tags on real photos (benchmarks/bench_detect_real.py)
     vision: VisionConfig = field(default_factory=lambda: VisionConfig(
-        detector=DetectorConfig(quad_decimate=1.0, quad_sigma=0.8), roi_tracking=False))
+        detector=DetectorConfig(quad_decimate=1.0), roi_tracking=False))
     #: the brick colours (HSV ranges) and blob limits
     bricks: BrickConfig = field(default_factory=default_config)
     #: camera frames observed while perceiving before planning

@@ -111,7 +111,7 @@ def test_tag_errors(world, cal, rng, det) -> list[float]:
 
 
 def accuracy(tmp: Path, seeds: int) -> None:
-    det = TagDetector(DetectorConfig(quad_decimate=1.0, quad_sigma=0.8))
+    det = TagDetector(ArmCalConfig().detector)
     print(f"(1) camera pose and tag offset vs truth, {seeds} runs per tilt, 72 poses each "
           "(targets: position <= 1 mm, rotation <= 0.1 deg):")
     print(f"{'tilt':>5} | {'position mm':>13} | {'rotation deg':>15} | {'offset dx,dy mm':>15} | "

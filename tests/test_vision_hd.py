@@ -88,6 +88,34 @@ def test_crowded_view_falls_back_before_merging_windows(crowded, monkeypatch):
     assert reasons[0] == "no_tracks" and set(reasons[1:]) == {"roi_area"}
 
 
+def test_too_many_windows_make_the_crop_method_search_the_full_frame():
+    """Each crop is a detector call of its own: above ``roi_max_windows`` windows one full pass
+    is made instead (the mask method makes one call whatever their number)."""
+    crop = VisionStep(VisionConfig(roi_max_area_fraction=1.0, roi_max_windows=4))
+    mask = VisionStep(VisionConfig(roi_max_area_fraction=1.0, roi_max_windows=4,
+                                   roi_method="mask"))
+    full = VisionStep(VisionConfig(roi_tracking=False))
+    cam = PinholeCamera(600.0, 600.0, 319.5, 239.5, 640, 480).with_pose(
+        *overhead_pose((0, 0, 0), 180.0))  # 3.3 px/mm: six 12 mm tags, windows apart
+    rng = np.random.default_rng(4)
+    seen = []
+    for i in range(12):
+        t = i / FPS
+        img = render(grid(2, 3, t, 12.0), cam, Effects(noise_sigma=1.0), supersample=1,
+                     rng=rng)[0]
+        a, b, ref = crop.step(img, t), mask.step(img, t), full.step(img, t)
+        assert {d.id for d in a.detections} == {d.id for d in b.detections} == {
+            d.id for d in ref.detections}
+        if a.diagnostics.full_frame:
+            _same(ref.detections, a.detections)
+        else:
+            assert len(a.diagnostics.rois) <= 4
+        seen.append((a.diagnostics.reason, b.diagnostics.reason, len(b.diagnostics.rois)))
+    assert ("roi_windows", "roi") in {(x, y) for x, y, n in seen if n > 4}, seen
+    with pytest.raises(ValueError, match="roi_max_windows"):
+        VisionConfig(roi_max_windows=0)
+
+
 def test_crowded_view_with_a_large_area_limit_searches_merged_windows(crowded):
     step = VisionStep(VisionConfig(roi_max_area_fraction=1.0, roi_method="mask"))
     full = VisionStep(VisionConfig(roi_tracking=False))

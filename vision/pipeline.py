@@ -43,9 +43,11 @@ than by relocation, which starts a new track at the detection at once), a live t
 undetected in a frame of its current miss streak (it may be outside its window),
 ``full_frame_every`` frames have passed since the last full pass (this is how tags that newly
 enter the view, or come back after their track ended, are found: up to ``full_frame_every - 1``
-frames late), or the merged windows cover more than ``roi_max_area_fraction`` of the image (a
-full pass is about as cheap then). That last test is made as
-early as it can be: when the windows' exact union (before merging, which only grows it) is
+frames late), the merged windows cover more than ``roi_max_area_fraction`` of the image (a
+full pass is about as cheap then), or, with the crop method, there are more than
+``roi_max_windows`` of them (each detector call has its fixed cost: at 1280 x 720 with 20 tags,
+20 windows cost more than one full pass, benchmarks/bench_vision_hd.py). The area test is made
+as early as it can be: when the windows' exact union (before merging, which only grows it) is
 already over the limit, no merging is done; ``merge_windows`` itself groups all overlapping
 windows at once (numpy), so planning costs tens of microseconds per track, not a quadratic
 Python loop.
@@ -91,9 +93,10 @@ class VisionConfig:
     8 * quad_decimate if smaller, see ``roi_fixed_margin_px``);
     ``roi_margin_sigma``: extra margin in std of the predicted position; ``roi_method``: "mask" or
     "crop" (see the module doc); ``roi_max_area_fraction``: above this share of the image covered
-    by windows, search the full frame; ``camera`` (fx, fy, cx, cy px, pixel-centre principal
-    point; stored as that tuple) and ``tag_size_mm`` (black-square edge, mm): give both for
-    detection poses; ``depth``: how depth is read under each track.
+    by windows, search the full frame; ``roi_max_windows``: with more windows than this after
+    merging, the crop method searches the full frame instead; ``camera`` (fx, fy, cx, cy px,
+    pixel-centre principal point; stored as that tuple) and ``tag_size_mm`` (black-square edge,
+    mm): give both for detection poses; ``depth``: how depth is read under each track.
     """
 
     detector: DetectorConfig = field(default_factory=DetectorConfig)
@@ -104,6 +107,7 @@ class VisionConfig:
     roi_margin_sigma: float = 4.0
     roi_method: str = "crop"
     roi_max_area_fraction: float = 0.5
+    roi_max_windows: int = 16
     camera: Any = None
     tag_size_mm: float | None = None
     depth: DepthConfig = field(default_factory=DepthConfig)
@@ -127,6 +131,10 @@ class VisionConfig:
         if not 0.0 < self.roi_max_area_fraction <= 1.0:
             raise ValueError(f"roi_max_area_fraction must be in (0, 1], "
                              f"got {self.roi_max_area_fraction!r}")
+        if (not isinstance(self.roi_max_windows, int) or isinstance(self.roi_max_windows, bool)
+                or self.roi_max_windows < 1):
+            raise ValueError(f"roi_max_windows must be an integer >= 1, "
+                             f"got {self.roi_max_windows!r}")
         if (self.camera is None) != (self.tag_size_mm is None):
             raise ValueError("give both camera and tag_size_mm for poses, or neither")
         if self.camera is not None:  # checked here rather than on the first frame
@@ -183,8 +191,8 @@ class TrackedTag:
 class VisionDiagnostics:
     """How a frame was searched. ``frame``: step index (0-based); ``full_frame``: whole image
     searched; ``reason``: why ("roi" for window search; for full passes "roi_off", "no_tracks",
-    "track_lost", "track_missed", "periodic", "roi_area", see the module doc); ``rois``: the
-    windows searched, (x0, y0, x1, y1) px half-open (the whole image on a full pass);
+    "track_lost", "track_missed", "periodic", "roi_area", "roi_windows", see the module doc);
+    ``rois``: the windows searched, (x0, y0, x1, y1) px half-open (the whole image on a full pass);
     ``searched_fraction``: their area over the image's; ``detect_s``: seconds spent on grey
     conversion and detection (None without a ``timer``)."""
 
@@ -428,6 +436,8 @@ class VisionStep:
         area = sum((x1 - x0) * (y1 - y0) for x0, y0, x1, y1 in windows)
         if area > limit:
             return True, "roi_area", []
+        if cfg.roi_method == "crop" and len(windows) > cfg.roi_max_windows:
+            return True, "roi_windows", []
         return False, "roi", windows
 
     def _detect(self, image: np.ndarray, windows: list[Window] | None) -> list[TagDetection]:
