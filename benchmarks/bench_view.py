@@ -17,7 +17,9 @@ simulator's drawing. That case, the view on the plain simulator, is what ``frame
 bounds: the view takes a frame that cost T seconds to get at most every T / budget seconds.
 Printed: median per-frame ms of each way (median, min and max across rounds) and the extra
 cost of a watched view against no view (target <= 5 %), and the frames the page got per
-second (target: 10).
+second (target: 10). Also the mean CPU time of the run loop's thread per frame
+(``time.thread_time``): the work the view adds to the machine's thread, without the time the
+thread waits for a core that the server's thread or the page's process holds.
 
 **Latency.** Every transition of those runs, from the moment the machine logged it (wall
 clock, a transition listener) to the moment the page's client received the status that
@@ -111,13 +113,15 @@ def one_run(way: str, speed: float) -> dict:
         if way == "watched":
             page = PageProcess(view.url)
     costs: list[float] = []
-    state = {"t": None}
+    cpu: list[float] = []
+    state = {"t": None, "cpu": None}
     camera = world.camera
     read = camera.read
     images = IMAGES.setdefault("table", [read().image for _ in range(8)])
 
     def timed_read():
         state["t"] = time.perf_counter()
+        state["cpu"] = time.thread_time()
         frame = read()
         return Delivered(frame, images[frame.index % len(images)])
 
@@ -127,6 +131,7 @@ def one_run(way: str, speed: float) -> dict:
         if view is not None:
             view.on_step(m, item)
         costs.append(time.perf_counter() - state["t"])
+        cpu.append(time.thread_time() - state["cpu"])
 
     machine.semaphore("green")
     wall = time.monotonic()
@@ -134,7 +139,8 @@ def one_run(way: str, speed: float) -> dict:
     wall = time.monotonic() - wall
     time.sleep(0.3)
     out = {"ok": result.ok, "per_frame_ms": 1000 * statistics.median(costs),
-           "mean_ms": 1000 * statistics.fmean(costs), "wall_s": wall}
+           "mean_ms": 1000 * statistics.fmean(costs), "wall_s": wall,
+           "cpu_ms": 1000 * statistics.fmean(cpu)}
     if page is not None:
         got = page.close()
         is_transition = [e.kind == "transition" for e in machine.log.events]
@@ -223,6 +229,13 @@ def main() -> None:
     means = [100 * (b["mean_ms"] / a["mean_ms"] - 1)
              for a, b in zip(res["none"], res["watched"], strict=True)]
     print(f"  (mean per frame, watched against none: {spread(means, '{:+.1f}')} %)")
+    for w in ways:
+        print(f"  {w:8s} {spread([r['cpu_ms'] for r in res[w]], '{:.3f}')} ms of the thread's "
+              "CPU time per frame (mean)")
+    cpus = [100 * (b["cpu_ms"] / a["cpu_ms"] - 1)
+            for a, b in zip(res["none"], res["watched"], strict=True)]
+    print(f"  the machine thread's CPU time per frame, watched against none: "
+          f"{spread(cpus, '{:+.1f}')} %")
     print(f"  frames the page got: {spread([r['fps'] for r in res['watched']], '{:.1f}')} "
           "per second (bound: 10)")
     lat = [x for r in res["watched"] for x in r["latency_ms"]]

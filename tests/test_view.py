@@ -9,6 +9,7 @@ import asyncio
 import json
 import shutil
 import time
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -381,3 +382,44 @@ def test_a_machine_on_a_bus_shows_who_is_present_and_why_it_waits():
         assert model.status["semaphore"] == link.applied
         assert "carrier" in model.status["why"]  # green, but a required peer is missing
     link.bus.close()
+
+
+def test_a_watched_machine_looks_only_at_the_servers_tick_or_a_logged_event(monkeypatch):
+    """Between two ticks of the server (``ViewModel.due``) a watched machine's quiet frame does
+    what an unwatched one does: no clock read, no status, pose or frame. A tick makes the next
+    step look once (and hand over a frame when one is wanted); a logged event always does."""
+    import armsm.view.watch as watch
+
+    world, machine = sim_pick()
+    model = ViewModel("pick")
+    watcher = watch.MachineWatcher(machine, model)
+    reads = []
+
+    class Clock:
+        @staticmethod
+        def monotonic():
+            reads.append(1)
+            return time.monotonic()
+
+        perf_counter = staticmethod(time.perf_counter)
+
+    monkeypatch.setattr(watch, "time", Clock)
+    model.viewers = 1  # a page watches
+    frame = SimpleNamespace(image=np.zeros((48, 64, 3), np.uint8))  # a camera's frame
+    watcher.on_step(machine, frame)  # the first step looks (nothing seen yet)
+    looked, frames = len(reads), model.frame_seq
+    version = model.version
+    for _ in range(20):
+        watcher.on_step(machine, frame)
+    assert len(reads) == looked and model.version == version and model.frame_seq == frames
+    time.sleep(model.period_s)
+    model.due = True  # the server's tick
+    watcher.on_step(machine, frame)
+    assert len(reads) > looked and not model.due
+    assert model.frame_seq == frames + 1  # a frame was due: handed over
+    looked = len(reads)
+    watcher.on_step(machine, frame)
+    assert len(reads) == looked  # the tick was used up
+    machine.semaphore("green")  # a logged decision
+    watcher.on_step(machine, frame)
+    assert len(reads) > looked and model.events_total > 0

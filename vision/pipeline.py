@@ -48,9 +48,7 @@ full pass is about as cheap then), or, with the crop method, there are more than
 ``roi_max_windows`` of them (each detector call has its fixed cost: at 1280 x 720 with 20 tags,
 20 windows cost more than one full pass, benchmarks/bench_vision_hd.py). The area test is made
 as early as it can be: when the windows' exact union (before merging, which only grows it) is
-already over the limit, no merging is done; ``merge_windows`` itself groups all overlapping
-windows at once (numpy), so planning costs tens of microseconds per track, not a quadratic
-Python loop.
+already over the limit, no merging is done.
 """
 
 from __future__ import annotations
@@ -107,7 +105,7 @@ class VisionConfig:
     roi_margin_sigma: float = 4.0
     roi_method: str = "crop"
     roi_max_area_fraction: float = 0.5
-    roi_max_windows: int = 16
+    roi_max_windows: int = 8
     camera: Any = None
     tag_size_mm: float | None = None
     depth: DepthConfig = field(default_factory=DepthConfig)
@@ -278,42 +276,26 @@ def merge_windows(windows: list[Window]) -> list[Window]:
     overlap; sorted by (y0, x0).
 
     The result is the one of merging any overlapping pair until none is left (each merge is
-    forced: bounding boxes only grow); computed here a group at a time, all pairs at once."""
-    if len(windows) < 2:
-        return [tuple(int(v) for v in w) for w in windows]
-    boxes = np.asarray(windows, dtype=np.int64).reshape(-1, 4)
-    while True:
-        x0, y0, x1, y1 = (boxes[:, k] for k in range(4))
-        overlap = ((x0[:, None] < x1[None, :]) & (x0[None, :] < x1[:, None])
-                   & (y0[:, None] < y1[None, :]) & (y0[None, :] < y1[:, None]))
-        n = len(boxes)
-        if int(overlap.sum()) == n:  # only the diagonal: nothing left to merge
-            break
-        # connected groups of overlapping boxes (union-find over the overlapping pairs)
-        parent = list(range(n))
-        for i, j in np.argwhere(np.triu(overlap, 1)).tolist():
-            while parent[i] != i:
-                i = parent[i]
-            while parent[j] != j:
-                j = parent[j]
-            if i != j:
-                parent[max(i, j)] = min(i, j)
-        roots = []
-        for i in range(n):
-            r = i
-            while parent[r] != r:
-                r = parent[r]
-            roots.append(r)
-        bounds: dict[int, list[int]] = {}
-        for r, (a0, b0, a1, b1) in zip(roots, boxes.tolist(), strict=True):
-            g = bounds.get(r)
-            if g is None:
-                bounds[r] = [a0, b0, a1, b1]
+    forced: bounding boxes only grow). Computed in plain Python, a pass at a time: each window
+    joins the first merged box it overlaps, and passes repeat until one merges nothing (20
+    windows of a 1280 x 720 frame: 0.10-0.18 ms, against 0.3-1.0 ms with numpy's pairwise
+    overlap matrices and a union-find)."""
+    boxes = [(int(a), int(b), int(c), int(d)) for a, b, c, d in windows]
+    changed = len(boxes) > 1
+    while changed:
+        changed = False
+        out: list[list[int]] = []
+        for a0, b0, a1, b1 in boxes:
+            for g in out:
+                if a0 < g[2] and g[0] < a1 and b0 < g[3] and g[1] < b1:
+                    g[0], g[1] = min(g[0], a0), min(g[1], b0)
+                    g[2], g[3] = max(g[2], a1), max(g[3], b1)
+                    changed = True
+                    break
             else:
-                g[0], g[1], g[2], g[3] = min(g[0], a0), min(g[1], b0), max(g[2], a1), max(g[3], b1)
-        boxes = np.asarray(list(bounds.values()), dtype=np.int64)
-    out = [(int(a), int(b), int(c), int(d)) for a, b, c, d in boxes]
-    return sorted(out, key=lambda w: (w[1], w[0]))
+                out.append([a0, b0, a1, b1])
+        boxes = [(g[0], g[1], g[2], g[3]) for g in out]
+    return sorted(boxes, key=lambda w: (w[1], w[0]))
 
 
 class VisionStep:

@@ -46,6 +46,10 @@ class ViewModel:
         self._frame: tuple[int, Any, Any] | None = None
         self._frame_wall = -float("inf")
         self._listeners: list[Callable[[], None]] = []
+        #: set by the server every status period while a page watches (and when the next frame
+        #: falls due), cleared by the machine's watcher when it has looked: between two ticks a
+        #: watched machine's quiet frame costs what an unwatched one does (no clock read)
+        self.due = False
         self.diagram_svg: str | None = None  #: the machine's diagram (``armsm.graph.render``)
 
     # -- changes (any thread) --------------------------------------------------------------------

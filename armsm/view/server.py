@@ -33,6 +33,7 @@ import hmac
 import ipaddress
 import json
 import threading
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -194,14 +195,23 @@ class ViewServer:
             ev.set()
 
     async def _poll(self) -> None:
-        """While a page watches: every status period, wake the pages when the model changed
-        (version or frame) since the last look. With no page open it sleeps until one comes."""
+        """While a page watches: every status period, or sooner when the next frame falls due
+        (``ViewModel.period_s`` after the last), tick the model (``ViewModel.due``: the
+        machine's watcher looks at the status, pose and frame on its next step), and wake the
+        pages when the model changed (version or frame) since the last look. With no page open
+        it sleeps until one comes."""
         seen = (-1, -1)
+        model = self.model
         while True:
             if not self._clients:
                 await self._watched.wait()
-            await asyncio.sleep(self.status_period_s)
-            now = (self.model.version, self.model.frame_seq)
+            wait = self.status_period_s
+            frame_due = model.frame_wall + model.period_s - time.monotonic()
+            if 0.0 < frame_due < wait:  # (an overdue frame: taken at the next tick)
+                wait = frame_due
+            await asyncio.sleep(wait)
+            model.due = True
+            now = (model.version, model.frame_seq)
             if now != seen:
                 seen = now
                 self._wake()

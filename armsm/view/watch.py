@@ -100,14 +100,15 @@ class MachineWatcher(Controls):
         self._seen = -1
         self.link: Any = None
         self._plans: dict = {}
-        self.refresh_s = 0.1  #: the status is refreshed this often (s) while a page watches
+        #: the status (times, counts, the track figures) is refreshed this often (s) while a page
+        #: watches; what the machine logs (transitions, decisions) goes out at once anyway
+        self.refresh_s = 0.2
         self._refresh_wall = -float("inf")
         #: the share of the machine thread's wall time that taking frames for pages may use: a
         #: frame that took T s to get (a simulator renders on demand) delays the next by
         #: T / frame_budget (a real camera's frame costs a copy: the model's rate applies)
         self.frame_budget = frame_budget
         self._next_frame_wall = -float("inf")
-        self._due = -float("inf")  # wall time of the next refresh, pose or frame while watched
         if controls is None:
             controls = CONTROLS if hasattr(machine, "semaphore") else ("stop",)
         model.patch(machine=machine.NAME, states=machine.state_names(), controls=list(controls),
@@ -157,45 +158,37 @@ class MachineWatcher(Controls):
     def on_step(self, machine: Any, item: Any) -> None:
         """After a step: controls, the status (when the machine logged something, and every
         ``refresh_s`` while a page watches: times, counts, the track figures), the pose (while a
-        page watches, at ``pose_hz``) and the frame (when the model wants one). A frame with
-        nothing logged and nothing due costs a few attribute reads and one clock read."""
+        page watches, at ``pose_hz``) and the frame (when the model wants one). Only what was
+        logged, and the server's tick (``ViewModel.due``, every status period while a page
+        watches), make it look: a frame with neither costs a few attribute reads, watched or
+        not."""
         if not self._requests.empty():
             self.apply_requests()
         model = self.model
         events = len(machine.log.events)
-        watched = model.viewers > 0
-        if events == self._seen:
-            if not watched:
-                return  # nobody watches and nothing was logged: the whole cost of a quiet frame
-            wall = time.monotonic()
-            if wall < self._due:
-                return  # a page watches, nothing is due yet
-        else:
-            wall = time.monotonic()
+        if events == self._seen and not model.due:
+            return  # nothing logged, no tick: the whole cost of a quiet frame
+        model.due = False
+        wall = time.monotonic()
         if events != self._seen or wall - self._refresh_wall >= self.refresh_s:
             self._seen = events
             self._refresh_wall = wall
             self._refresh()
-        due = self._refresh_wall + self.refresh_s
-        if watched:
-            if machine.arm is not None:
-                if wall - self._pose_wall >= self.pose_period_s:
-                    self._pose_wall = wall
-                    model.patch(pose=_pose(machine.arm), t=round(machine.now, 3))
-                due = min(due, self._pose_wall + self.pose_period_s)
-            if item is not None and model.wants_frame() and wall >= self._next_frame_wall:
-                t0 = time.perf_counter()
-                image = getattr(item, "image", None)  # a simulator may render it only now
-                if image is not None:
-                    draw = self._overlay(machine) if self._overlay is not None else None
-                    model.put_frame(image, draw)  # frames are never changed once delivered
-                spent = time.perf_counter() - t0
-                self._next_frame_wall = wall + spent / self.frame_budget
-            if item is not None:  # (without frames, every step looks again)
-                due = min(due, max(self._next_frame_wall, model.frame_wall + model.period_s))
-            else:
-                due = wall
-        self._due = due
+        if model.viewers <= 0:
+            return
+        if machine.arm is not None and wall - self._pose_wall >= self.pose_period_s:
+            self._pose_wall = wall
+            model.patch(pose=_pose(machine.arm), t=round(machine.now, 3))
+        if item is not None and model.wants_frame() and wall >= self._next_frame_wall:
+            t0 = time.perf_counter()
+            image = getattr(item, "image", None)  # a simulator may render it only now
+            if image is not None:
+                draw = self._overlay(machine) if self._overlay is not None else None
+                model.put_frame(image, draw)  # frames are never changed once delivered
+            spent = time.perf_counter() - t0
+            self._next_frame_wall = wall + spent / self.frame_budget
+        elif item is not None and model.wants_frame():
+            model.due = True  # the frame waits out its budget: look again next step
 
 
 class CellWatcher(Controls):
