@@ -19,6 +19,7 @@ from pathlib import Path
 import click
 
 from cli.options import POSITIVE, Finite, check_outputs, uri_paths
+from cli.table import table
 
 
 @click.group("calibrate")
@@ -599,3 +600,6 @@ def _report_hand_eye(res) -> None:
     click.echo(f"camera in the gripping-point frame: t ({t[0]:.2f}, {t[1]:.2f}, {t[2]:.2f}) mm "
                f"(+-{res.sigma_t_mm:.2f}), looking along ({x[0, 2]:+.4f}, {x[1, 2]:+.4f}, "
                f"{x[2, 2]:+.4f}) (+-{res.sigma_r_deg:.3f} deg); {res.method} start, refined")
+
+
+calibrate.add_command(table)  # ``armsm calibrate table``

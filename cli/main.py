@@ -30,6 +30,7 @@ stderr, in one line, why a run that did not do its work ended.
 
 from __future__ import annotations
 
+import importlib
 import os
 import sys
 
@@ -153,37 +154,76 @@ class ArmsmGroup(click.Group):
         sys.exit(code)
 
 
-@click.group(cls=ArmsmGroup, context_settings={"help_option_names": ["-h", "--help"]})
+#: the subcommands: name -> ("module:attribute", the one-line summary ``armsm --help`` shows).
+#: A command's module is imported only when the command is run or its own help is asked for,
+#: so ``armsm --help`` and ``armsm arm ...`` load no other command's module (issue 15); the
+#: summaries are the commands' own (``tests/test_cli_lazy.py`` checks that they agree).
+COMMANDS: dict[str, tuple[str, str]] = {
+    "arm": ("cli.arm:arm", "Drive an arm directly."),
+    "bus": ("cli.bus:bus",
+            "Watch and poke the bus between arms, cameras, the carrier and the operator."),
+    "calibrate": ("cli.calibrate:calibrate",
+                  "Calibrate the camera (intrinsics) and, later, its placement."),
+    "camera": ("cli.camera:camera",
+               'Publish what the camera sees on the bus, announced as role "camera".'),
+    "carrier": ("cli.carrier:carrier", "Deliver bricks, turn the semaphore green, wait for the "
+                "arm, turn it red and leave."),
+    "detect": ("cli.detect:detect", "Detect AprilTags in IMAGE files (pixels: OpenCV "
+               "pixel-centre convention; pose: mm)."),
+    "graph": ("cli.graph:graph",
+              "Print the diagram of MACHINE, drawn from its state and transition tables."),
+    "locate": ("cli.locate:locate", "Locate tags and bricks in SOURCE: an image file, or a "
+               "camera URI (recorded://DIR, sim://scene.yaml, opencv://0) whose frames are "
+               "tracked and smoothed."),
+    "pick": ("cli.pick:pick",
+             "Carry each brick to the drop-off tag of its colour once the semaphore is green."),
+    "print": ("cli.printcmd:print_group",
+              "Printable targets: tag sheets and chessboards, at exact scale (mm)."),
+    "record": ("cli.record:record",
+               "Record frames (colour, depth, ground truth, timestamps) from a camera."),
+    "replay": ("cli.replay:replay",
+               "Replay a recorded run's camera through the machine that recorded it."),
+    "sim": ("cli.sim:sim", "Device simulators."),
+    "track": ("cli.track:track", "Follow a tag until centred and still, grasp it, place it and "
+              "return (one cycle)."),
+    "view": ("cli.view:view",
+             "Serve a live page of a bus cell (--bus) or a camera preview (--camera)."),
+}
+
+
+class LazyGroup(ArmsmGroup):
+    """The top-level group: subcommands from ``COMMANDS``, each imported on first use (the
+    pattern of click's documentation, "Lazily Loading Subcommands"), and a command list drawn
+    from the table's summaries without importing anything."""
+
+    def list_commands(self, ctx: click.Context) -> list[str]:
+        return sorted({*COMMANDS, *self.commands})
+
+    def get_command(self, ctx: click.Context, cmd_name: str) -> click.Command | None:
+        if cmd_name not in self.commands and cmd_name in COMMANDS:
+            module_name, attr = COMMANDS[cmd_name][0].split(":")
+            command = getattr(importlib.import_module(module_name), attr)
+            self.add_command(command, cmd_name)
+        return self.commands.get(cmd_name)
+
+    def format_commands(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
+        names = self.list_commands(ctx)
+        limit = formatter.width - 6 - max(map(len, names))
+        rows = []
+        for name in names:
+            if name in self.commands:
+                summary = self.commands[name].get_short_help_str(limit)
+            else:
+                summary = click.Command(name, help=COMMANDS[name][1]).get_short_help_str(limit)
+            rows.append((name, summary))
+        with formatter.section("Commands"):
+            formatter.write_dl(rows)
+
+
+@click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(package_name="armsm")
 def cli() -> None:
     """Vision-guided pick-and-place for low-cost robot arms."""
-
-
-def _register() -> None:
-    from cli.arm import arm
-    from cli.bus import bus
-    from cli.calibrate import calibrate
-    from cli.camera import camera
-    from cli.carrier import carrier
-    from cli.detect import detect
-    from cli.graph import graph
-    from cli.locate import locate
-    from cli.pick import pick
-    from cli.printcmd import print_group
-    from cli.record import record
-    from cli.replay import replay
-    from cli.sim import sim
-    from cli.table import table
-    from cli.track import track
-    from cli.view import view
-
-    calibrate.add_command(table)
-    for command in (arm, bus, calibrate, camera, carrier, detect, graph, locate, pick,
-                    print_group, record, replay, sim, track, view):
-        cli.add_command(command)
-
-
-_register()
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -273,8 +273,9 @@ class TagTrack:
                 f"alive={self.alive})")
 
     # --- used by TagTracker ---
-    def _step(self, dt: float, t: float) -> None:
-        self._kf.predict(F=transition_matrix(dt), Q=process_noise(dt, self.config.q_px2_s3))
+    def _step(self, f: np.ndarray, q: np.ndarray, t: float) -> None:
+        """Predict to ``t`` with F(dt) and Q(dt) (the tracker builds them once a frame)."""
+        self._kf.predict(F=f, Q=q)
         self.last_time = t
         self.age += 1
 
@@ -395,8 +396,11 @@ class TagTracker:
 
         cfg = self.config
         lost: list[TagTrack] = []
+        if self._tracks:  # every track was last stepped at self._time: one F and Q for all
+            dt = t - self._time
+            f, q = transition_matrix(dt), process_noise(dt, cfg.q_px2_s3)
         for tag_id, track in list(self._tracks.items()):
-            track._step(t - self._time, t)
+            track._step(f, q, t)
             zs = by_id.pop(tag_id, None)
             if zs is None:
                 track.missed += 1
