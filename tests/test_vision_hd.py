@@ -116,6 +116,40 @@ def test_too_many_windows_make_the_crop_method_search_the_full_frame():
         VisionConfig(roi_max_windows=0)
 
 
+def test_a_planning_that_keeps_giving_up_backs_off(monkeypatch):
+    """Twelve tags over most of the view: the windows never do. After three plannings in a row
+    gave up, the next are made 1, 2, 4, 8 frames apart (at most full_frame_every - 1), every
+    frame a full pass with the same detections as ROI tracking off; once a tag has left the view
+    and its track ended, the count starts again."""
+    from vision.tracks import TagTrack
+
+    planned = []
+    window = TagTrack.predicted_window
+    monkeypatch.setattr(TagTrack, "predicted_window",
+                        lambda self, t: (planned.append(t), window(self, t))[1])
+    step = VisionStep(VisionConfig(roi_max_area_fraction=0.5, full_frame_every=6))
+    full = VisionStep(VisionConfig(roi_tracking=False))
+
+    def scene(t):  # tag 11 leaves at frame 12
+        s = grid(3, 4, min(t, 0.7), 20.0)
+        return s if t < 12 / FPS else Scene(tags=[tag for tag in s.tags if tag.id != 11])
+
+    reasons, made = [], []
+    for i, (t, img, _, _) in enumerate(frames(scene, 32, seed=5)):
+        res = step.step(img, t)
+        _same(res.detections, full.step(img, t).detections)
+        assert res.diagnostics.full_frame
+        if t in planned:
+            made.append(i)
+        reasons.append(res.diagnostics.reason)
+    # frame 0: no tracks; 1-3 give up and plan on the next frame; then 1, 2, 4 frames are left
+    # out; 12-22: tag 11 not found, so 13-22 are full passes before any planning; its track
+    # ends in 22 (11 misses), 23 is a full pass for it, and from 24 on it all begins again
+    assert made == [1, 2, 3, 4, 6, 9, 24, 25, 26, 27, 29], (made, reasons)
+    assert reasons[13:23] == ["track_missed"] * 10 and reasons[23] == "track_lost", reasons
+    assert {r for i, r in enumerate(reasons) if i and not 13 <= i <= 23} == {"roi_area"}
+
+
 def test_crowded_view_with_a_large_area_limit_searches_merged_windows(crowded):
     step = VisionStep(VisionConfig(roi_max_area_fraction=1.0, roi_method="mask"))
     full = VisionStep(VisionConfig(roi_tracking=False))

@@ -48,7 +48,13 @@ full pass is about as cheap then), or, with the crop method, there are more than
 ``roi_max_windows`` of them (each detector call has its fixed cost: at 1280 x 720 with 20 tags,
 20 windows cost more than one full pass, benchmarks/bench_vision_hd.py). The area test is made
 as early as it can be: when the windows' exact union (before merging, which only grows it) is
-already over the limit, no merging is done.
+already over the limit, no merging is done. When the planning gives up on the area or the
+window count several times in a row, it backs off: the first three times in a row it plans
+again on the next frame (young tracks' windows are wide until their velocity settles), then it
+waits 1, 2, 4, 8 frames (at most ``full_frame_every - 1``), making full passes with the same
+reason — with many tags in view the planning would otherwise be paid on every frame only to
+give up again (benchmarks/bench_vision_hd.py, 50 tags). Windows that do, or a track that ends,
+start the count again. No tag is missed by it; only the windows' saving is put off.
 """
 
 from __future__ import annotations
@@ -65,6 +71,8 @@ from vision.detect import DetectorConfig, TagDetection, TagDetector, camera_tupl
 from vision.tracks import TagTrack, TagTracker, TrackerConfig, largest_std
 
 Window = tuple[int, int, int, int]
+#: plannings in a row that may give up (area, window count) before the planning backs off
+GIVE_UPS_BEFORE_BACKOFF = 3
 _DEPTH_DTYPES = (np.dtype(np.uint16), np.dtype(np.float32), np.dtype(np.float64))
 
 
@@ -328,6 +336,9 @@ class VisionStep:
         self._frame = 0
         self._since_full = 0
         self._lost_last = False
+        self._gave_up: str | None = None  # the last planning's "roi_area" / "roi_windows"
+        self._give_ups = 0  # plannings in a row that gave up
+        self._replan_in = 0  # frames left before planning again (the back-off, module doc)
 
     def step(self, image: np.ndarray, timestamp: float,
              depth: np.ndarray | None = None) -> VisionResult:
@@ -376,6 +387,8 @@ class VisionStep:
         self._since_full = 0 if full else self._since_full + 1
         # a relocated track is replaced at once by a new one at its detection: nothing to find
         self._lost_last = any(tr.end_reason != "relocated" for tr in lost)
+        if self._lost_last:  # fewer tracks: the windows may do now
+            self._give_ups = self._replan_in = 0
         return VisionResult(t, tuple(detections), tracks,
                             tuple(TrackedTag.of(tr) for tr in lost), diag)
 
@@ -396,6 +409,9 @@ class VisionStep:
             return True, "track_missed", []
         if self._since_full + 1 >= cfg.full_frame_every:
             return True, "periodic", []
+        if self._replan_in > 0:  # the planning gave up lately: do not pay it again yet
+            self._replan_in -= 1
+            return True, self._gave_up, []
         h, w = shape
         limit = cfg.roi_max_area_fraction * w * h
         boxes = []
@@ -413,14 +429,24 @@ class VisionStep:
                     covered += (x1 - x0) * (y1 - y0)
         if covered > limit and _union_area(boxes, w, h) > limit:
             # merging only grows the area: the windows would cover too much, stop here
-            return True, "roi_area", []
+            return self._give_up("roi_area")
         windows = merge_windows(boxes)
         area = sum((x1 - x0) * (y1 - y0) for x0, y0, x1, y1 in windows)
         if area > limit:
-            return True, "roi_area", []
+            return self._give_up("roi_area")
         if cfg.roi_method == "crop" and len(windows) > cfg.roi_max_windows:
-            return True, "roi_windows", []
+            return self._give_up("roi_windows")
+        self._give_ups = 0
         return False, "roi", windows
+
+    def _give_up(self, reason: str) -> tuple[bool, str, list[Window]]:
+        """A full pass for ``reason``; after the third in a row, none of the planning for the
+        next 1, 2, 4, 8... frames (the back-off, module doc)."""
+        self._gave_up = reason
+        self._give_ups += 1
+        n = self._give_ups - GIVE_UPS_BEFORE_BACKOFF
+        self._replan_in = 0 if n <= 0 else min(2 ** (n - 1), self.config.full_frame_every - 1)
+        return True, reason, []
 
     def _detect(self, image: np.ndarray, windows: list[Window] | None) -> list[TagDetection]:
         cfg = self.config
