@@ -212,6 +212,8 @@ class LazyGroup(ArmsmGroup):
         rows = []
         for name in names:
             if name in self.commands:
+                if self.commands[name].hidden:  # as click's own listing does
+                    continue
                 summary = self.commands[name].get_short_help_str(limit)
             else:
                 summary = click.Command(name, help=COMMANDS[name][1]).get_short_help_str(limit)

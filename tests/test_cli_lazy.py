@@ -9,9 +9,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+import click
 from click.testing import CliRunner
 
-from cli.main import COMMANDS, cli
+from cli.main import COMMANDS, LazyGroup, cli
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -37,7 +38,7 @@ def test_each_summary_is_the_commands_own():
     for name, (target, summary) in COMMANDS.items():
         module_name, attr = target.split(":")
         command = getattr(importlib.import_module(module_name), attr)
-        assert command.name == name or name == "print", (name, command.name)
+        assert command.name == name, (name, command.name)
         assert command.get_short_help_str(limit=10**6) == summary, name
 
 
@@ -53,13 +54,21 @@ def test_a_command_imports_its_own_module_only():
     assert not mods & {m.split(":")[0] for n, (m, _) in COMMANDS.items() if n != "arm"}
 
 
-def test_help_lists_the_same_commands_with_the_same_summaries_once_imported():
-    """The listing drawn from the table is the listing click draws from the commands."""
-    lazy = CliRunner().invoke(cli, ["--help"], terminal_width=100).output
-    for name in COMMANDS:  # import them all: the listing then comes from the commands
-        cli.get_command(None, name)
-    loaded = CliRunner().invoke(cli, ["--help"], terminal_width=100).output
-    assert lazy == loaded
+def test_help_lists_the_same_commands_with_the_same_summaries_as_click_does():
+    """The listing drawn from the table is the listing click's own ``Group.format_commands``
+    draws from the imported commands (a fresh group: none imported before)."""
+    group = LazyGroup("armsm")
+
+    def listing(format_commands) -> str:
+        formatter = click.HelpFormatter(width=100)
+        format_commands(click.Context(group, info_name="armsm"), formatter)
+        return formatter.getvalue()
+
+    lazy = listing(group.format_commands)
+    assert group.commands == {}  # nothing was imported for it
+    for name in COMMANDS:
+        group.get_command(None, name)
+    assert lazy == listing(lambda ctx, f: click.Group.format_commands(group, ctx, f))
     assert all(f"  {name} " in lazy for name in COMMANDS)
 
 
