@@ -417,30 +417,56 @@ PNG_END = b"IEND\xaeB`\x82"
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 
 
-def _writers(d: Path, boards: list[Path], *, last: bool = False) -> dict[str, tuple[list, float]]:
-    """name -> (armsm arguments, about how long it runs alone on this machine, s). ``last``:
-    the runs after the kills, to their end (pick with nothing to move, so it ends at once)."""
+def _writers(d: Path, boards: list[Path], *, last: bool = False) -> dict[str, list]:
+    """name -> armsm arguments. ``last``: the runs after the kills, to their end (pick with
+    nothing to move, so it ends at once)."""
     armcal = f"sim://{ROOT / 'armsm' / 'scenes' / 'armcal.yaml'}"
     pick = (["pick", "--go", "--empty-table"] if last else ["pick", "--go", "--max-time", "4"])
     return {
-        "calibrate camera": (["calibrate", "camera", *boards, "--board", "9x6", "--square",
-                              "25", "-o", d / "cam.yaml"], 2.0),
-        "calibrate arm": (["calibrate", "arm", "--hal", armcal, "--camera", armcal,
-                           "--intrinsics", ROOT / "armsm" / "scenes" / "armcal.camera.yaml",
-                           "--tag-dz", "4", "--table-z", "-60", "--grid", "2x2", "--angles",
-                           "0,60", "-o", d / "arm.yaml"], 5.0),
-        "sim table": (["sim", "table", "-o", d / "simt.yaml"], 1.5),
-        "graph -o": (["graph", "pick", "--format", "svg", "-o", d / "graph.svg"], 1.5),
-        "print tags": (["print", "tags", "0-4", "--size", "30", "-o", d / "tags.png"], 1.0),
-        "print board": (["print", "board", "--board", "9x6", "--square", "25", "-o",
-                         d / "board.pdf"], 1.0),
+        "calibrate camera": ["calibrate", "camera", *boards, "--board", "9x6", "--square", "25",
+                             "-o", d / "cam.yaml"],
+        "calibrate arm": ["calibrate", "arm", "--hal", armcal, "--camera", armcal,
+                          "--intrinsics", ROOT / "armsm" / "scenes" / "armcal.camera.yaml",
+                          "--tag-dz", "4", "--table-z", "-60", "--grid", "2x2", "--angles",
+                          "0,60", "-o", d / "arm.yaml"],
+        "sim table": ["sim", "table", "-o", d / "simt.yaml"],
+        "graph -o": ["graph", "pick", "--format", "svg", "-o", d / "graph.svg"],
+        "print tags": ["print", "tags", "0-4", "--size", "30", "-o", d / "tags.png"],
+        "print board": ["print", "board", "--board", "9x6", "--square", "25", "-o",
+                        d / "board.pdf"],
         # one pick run writes all three of its outputs: the log, the MCAP and the frames
-        "pick --log --record --save-frames": (
-            [*pick, "--log", d / "pick.jsonl", "--record", d / "run.mcap", "--save-frames",
-             d / "pick-frames"], 8.0),
-        "track --save-frames": (["track", "--max-time", "1" if last else "2", "--save-frames",
-                                 d / "track-frames"], 5.0),
+        "pick --log --record --save-frames": [*pick, "--log", d / "pick.jsonl", "--record",
+                                              d / "run.mcap", "--save-frames",
+                                              d / "pick-frames"],
+        "track --save-frames": ["track", "--max-time", "1" if last else "2", "--save-frames",
+                                d / "track-frames"],
     }
+
+
+def _run_times(d: Path, boards: list[Path]) -> dict[str, float]:
+    """name -> seconds each writer takes here, all run at once to their end in ``d`` (as the
+    kill rounds run them: on two cores they slow each other down)."""
+    import time
+
+    cmds = _writers(d, boards)
+    errs = {name: (d / f"stderr-{i}.txt").open("w") for i, name in enumerate(cmds)}
+    t0 = time.monotonic()
+    procs = {name: subprocess.Popen([sys.executable, "-m", "cli.main", *map(str, args)],
+                                    cwd=ROOT, stdout=subprocess.DEVNULL, stderr=errs[name])
+             for name, args in cmds.items()}
+    took = {}
+    while len(took) < len(procs):
+        for name, p in procs.items():
+            if name not in took and p.poll() is not None:
+                took[name] = time.monotonic() - t0
+        time.sleep(0.01)
+    for name, p in procs.items():
+        errs[name].close()
+        # pick's and track's runs end at their --max-time (6: gave up, as asked), the others
+        # succeed
+        assert p.returncode == (6 if name.startswith(("pick", "track")) else 0), (
+            name, Path(errs[name].name).read_text())
+    return took
 
 
 def _problems_after_kill(d: Path, old: bytes) -> list[str]:
@@ -527,7 +553,9 @@ def board_images(tmp_path_factory) -> list[Path]:
 def test_kill_9_during_every_writing_command_leaves_no_truncated_file(board_images, tmp_path):
     """Each writing command, all at once, killed (SIGKILL) at random moments of its run in
     three rounds over the same outputs: every output is absent, the old file or a complete
-    one; then each runs again to its end, succeeds and leaves no temporary behind."""
+    one; then each runs again to its end, succeeds and leaves no temporary behind. The kill
+    moments are drawn over each command's run as timed on this machine, all at once, in a
+    folder of its own before the rounds (machines differ by several times)."""
     import random
     import signal
     import time
@@ -536,16 +564,19 @@ def test_kill_9_during_every_writing_command_leaves_no_truncated_file(board_imag
     for name in ("cam.yaml", "arm.yaml", "simt.yaml", "graph.svg", "tags.png", "board.pdf",
                  "run.mcap", "pick.jsonl"):
         (tmp_path / name).write_bytes(old)
+    timing = tmp_path / "timing"
+    timing.mkdir()
+    took = _run_times(timing, board_images)
     rng = random.Random(16)
     killed = 0
     for rnd in range(3):
         cmds = _writers(tmp_path, board_images)
         procs = {}
-        for name, (args, typical_s) in cmds.items():
+        for name, args in cmds.items():
             procs[name] = (subprocess.Popen(
                 [sys.executable, "-m", "cli.main", *map(str, args)], cwd=ROOT,
                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL),
-                time.monotonic() + rng.uniform(0.3, 2.0 * typical_s))
+                time.monotonic() + rng.uniform(0.3, max(0.3, took[name])))
         for _name, (p, at) in sorted(procs.items(), key=lambda kv: kv[1][1]):
             time.sleep(max(0.0, at - time.monotonic()))
             if p.poll() is None:
@@ -559,7 +590,7 @@ def test_kill_9_during_every_writing_command_leaves_no_truncated_file(board_imag
     procs = {name: subprocess.Popen([sys.executable, "-m", "cli.main", *map(str, args)],
                                     cwd=ROOT, stdout=subprocess.DEVNULL,
                                     stderr=subprocess.PIPE, text=True)
-             for name, (args, _) in _writers(tmp_path, board_images, last=True).items()}
+             for name, args in _writers(tmp_path, board_images, last=True).items()}
     for name, p in procs.items():
         _, err = p.communicate(timeout=120)
         # track's run ends at its --max-time (6: gave up, as asked), the others succeed
